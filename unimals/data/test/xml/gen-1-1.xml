@@ -1,0 +1,192 @@
+<?xml version='1.0' encoding='UTF-8'?>
+<mujoco model="unimal">
+  <compiler angle="degree"/>
+  <size njmax="2000" nconmax="500"/>
+  <option timestep="0.005">
+    <flag filterparent="disable"/>
+  </option>
+  <default>
+    <!-- motors: torque = gear * ctrl, ctrl in [-1, 1] -->
+    <motor ctrlrange="-1 1" ctrllimited="true"/>
+    <!-- joint classes -->
+    <default class="normal_joint">
+      <joint type="hinge" damping="1" stiffness="1" armature="1" limited="true" range="-120 120" solimplimit="0 0.99 0.01"/>
+    </default>
+    <default class="walker_joint">
+      <joint type="hinge" damping="0.2" stiffness="1" armature=".01" limited="true" range="-120 120" solimplimit="0 0.99 0.01"/>
+    </default>
+    <default class="stiff_joint">
+      <joint type="hinge" damping="5" stiffness="10" armature=".01" limited="true" solimplimit="0 0.99 0.01"/>
+    </default>
+    <default class="free">
+      <joint limited="false" damping="0" armature="0" stiffness="0"/>
+    </default>
+    <default class="growth_site">
+      <site size="1e-6 1e-6 1e-6"/>
+    </default>
+    <default class="torso_growth_site">
+      <site size="1e-6 1e-6 1e-6"/>
+    </default>
+    <default class="mirror_growth_site">
+      <site size="1e-6 1e-6 1e-6"/>
+    </default>
+    <default class="btm_pos_site">
+      <site size="1e-6 1e-6 1e-6"/>
+    </default>
+    <default class="box_face_site">
+      <site size="1e-6 1e-6 1e-6"/>
+    </default>
+    <default class="imu_vel">
+      <site type="box" size="0.05" rgba="1 0 0 1"/>
+    </default>
+    <default class="touch_site">
+      <site group="3" rgba="0 0 1 .3"/>
+    </default>
+    <!-- geoms -->
+    <geom type="capsule" condim="3" friction="0.7 0.1 0.1" material="self"/>
+  </default>
+  <worldbody>
+    <light diffuse="1 1 1" directional="true" pos="0 0 8" dir="0 0 -1" specular=".1 .1 .1"/>
+    <!-- no floor: z = 0 is the floor level the robot stands on -->
+    <body name="torso/0" pos="0 0 0.97">
+      <joint name="root" type="free" class="free"/>
+      <site name="root" class="imu_vel"/>
+      <geom name="torso/0" type="sphere" size="0.1" condim="3" density="800"/>
+      <camera name="side" pos="0 -7 2" xyaxes="1 0 0 0 1 2" mode="trackcom"/>
+      <site name="torso/0" class="growth_site" pos="0 0 0"/>
+      <site name="torso/btm_pos/0" class="btm_pos_site" pos="0 0 -0.1"/>
+      <site name="torso/touch/0" class="touch_site" size="0.11"/>
+      <site name="torso/horizontal_y/0" class="torso_growth_site" pos="-0.1 0 0"/>
+      <body name="limb/14" pos="-0.1 0.0 0.0">
+        <joint name="limbx/14" type="hinge" class="normal_joint" range="0 45" pos="0.05 0.0 0.0" axis="0.0 0.0 -1.0"/>
+        <geom name="limb/14" type="capsule" fromto="0.0 0.0 0.0 -0.35 0.0 0.0" size="0.05" density="1000"/>
+        <site name="limb/mid/14" class="growth_site" pos="-0.2 0.0 0.0"/>
+        <site name="limb/btm/14" class="growth_site" pos="-0.35 0.0 0.0"/>
+        <site name="limb/btm_pos/14" class="btm_pos_site" pos="-0.4 0.0 0.0"/>
+        <site name="limb/touch/14" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 -0.35 0.0 0.0" type="capsule"/>
+        <body name="limb/19" pos="-0.17 0.03 -0.04">
+          <joint name="limbx/19" type="hinge" class="normal_joint" range="-45 45" pos="-0.02 -0.03 0.04" axis="0.8451 -0.1429 0.5151"/>
+          <joint name="limby/19" type="hinge" class="normal_joint" range="0 30" pos="-0.02 -0.03 0.04" axis="-0.1429 0.868 0.4755"/>
+          <geom name="limb/19" type="capsule" fromto="0.0 0.0 0.0 0.13 0.12 -0.18" size="0.05" density="1000"/>
+          <site name="limb/mid/19" class="mirror_growth_site" pos="0.08 0.08 -0.11"/>
+          <site name="limb/btm/19" class="mirror_growth_site" pos="0.13 0.12 -0.18"/>
+          <site name="limb/btm_pos/19" class="btm_pos_site" pos="0.15 0.15 -0.21"/>
+          <site name="limb/touch/19" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.13 0.12 -0.18" type="capsule"/>
+          <body name="limb/23" pos="0.13 0.12 -0.23">
+            <joint name="limbx/23" type="hinge" class="normal_joint" range="0 90" pos="0.0 0.0 0.05" axis="1.0 0.0 0.0"/>
+            <joint name="limby/23" type="hinge" class="normal_joint" range="-30 60" pos="0.0 0.0 0.05" axis="0.0 1.0 0.0"/>
+            <geom name="limb/23" type="capsule" fromto="0.0 0.0 0.0 0.0 0.0 -0.45" size="0.05" density="1000"/>
+            <site name="limb/mid/23" class="mirror_growth_site" pos="0.0 0.0 -0.25"/>
+            <site name="limb/btm/23" class="mirror_growth_site" pos="0.0 0.0 -0.45"/>
+            <site name="limb/btm_pos/23" class="btm_pos_site" pos="0.0 0.0 -0.5"/>
+            <site name="limb/touch/23" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.0 0.0 -0.45" type="capsule"/>
+            <body name="limb/25" pos="0.05 0.0 -0.25">
+              <joint name="limbx/25" type="hinge" class="normal_joint" range="0 45" pos="-0.05 0.0 0.0" axis="0.0 0.0 1.0"/>
+              <joint name="limby/25" type="hinge" class="normal_joint" range="-60 60" pos="-0.05 0.0 0.0" axis="0.0 1.0 0.0"/>
+              <geom name="limb/25" type="capsule" fromto="0.0 0.0 0.0 0.45 0.0 0.0" size="0.05" density="1000"/>
+              <site name="limb/mid/25" class="mirror_growth_site" pos="0.25 0.0 0.0"/>
+              <site name="limb/btm/25" class="mirror_growth_site" pos="0.45 0.0 0.0"/>
+              <site name="limb/btm_pos/25" class="btm_pos_site" pos="0.5 0.0 0.0"/>
+              <site name="limb/touch/25" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.45 0.0 0.0" type="capsule"/>
+            </body>
+          </body>
+        </body>
+        <body name="limb/20" pos="-0.17 -0.03 -0.04">
+          <joint name="limbx/20" type="hinge" class="normal_joint" range="-45 45" pos="-0.02 0.03 0.04" axis="0.8451 0.1429 0.5151"/>
+          <joint name="limby/20" type="hinge" class="normal_joint" range="0 30" pos="-0.02 0.03 0.04" axis="0.1429 0.868 -0.4755"/>
+          <geom name="limb/20" type="capsule" fromto="0.0 0.0 0.0 0.13 -0.12 -0.18" size="0.05" density="1000"/>
+          <site name="limb/mid/20" class="mirror_growth_site" pos="0.08 -0.08 -0.11"/>
+          <site name="limb/btm/20" class="mirror_growth_site" pos="0.13 -0.12 -0.18"/>
+          <site name="limb/btm_pos/20" class="btm_pos_site" pos="0.15 -0.15 -0.21"/>
+          <site name="limb/touch/20" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.13 -0.12 -0.18" type="capsule"/>
+          <body name="limb/24" pos="0.13 -0.12 -0.23">
+            <joint name="limbx/24" type="hinge" class="normal_joint" range="0 90" pos="0.0 0.0 0.05" axis="1.0 0.0 0.0"/>
+            <joint name="limby/24" type="hinge" class="normal_joint" range="-30 60" pos="0.0 0.0 0.05" axis="0.0 1.0 0.0"/>
+            <geom name="limb/24" type="capsule" fromto="0.0 0.0 0.0 0.0 0.0 -0.45" size="0.05" density="1000"/>
+            <site name="limb/mid/24" class="mirror_growth_site" pos="0.0 0.0 -0.25"/>
+            <site name="limb/btm/24" class="mirror_growth_site" pos="0.0 0.0 -0.45"/>
+            <site name="limb/btm_pos/24" class="btm_pos_site" pos="0.0 0.0 -0.5"/>
+            <site name="limb/touch/24" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.0 0.0 -0.45" type="capsule"/>
+            <body name="limb/26" pos="0.05 0.0 -0.25">
+              <joint name="limbx/26" type="hinge" class="normal_joint" range="0 45" pos="-0.05 0.0 0.0" axis="0.0 0.0 1.0"/>
+              <joint name="limby/26" type="hinge" class="normal_joint" range="-60 60" pos="-0.05 0.0 0.0" axis="0.0 1.0 0.0"/>
+              <geom name="limb/26" type="capsule" fromto="0.0 0.0 0.0 0.45 0.0 0.0" size="0.05" density="1000"/>
+              <site name="limb/mid/26" class="mirror_growth_site" pos="0.25 0.0 0.0"/>
+              <site name="limb/btm/26" class="mirror_growth_site" pos="0.45 0.0 0.0"/>
+              <site name="limb/btm_pos/26" class="btm_pos_site" pos="0.5 0.0 0.0"/>
+              <site name="limb/touch/26" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.45 0.0 0.0" type="capsule"/>
+            </body>
+          </body>
+        </body>
+        <body name="limb/21" pos="-0.35 0.05 0.0">
+          <joint name="limbx/21" type="hinge" class="normal_joint" range="-45 45" pos="0.0 -0.05 0.0" axis="1.0 0.0 0.0"/>
+          <geom name="limb/21" type="capsule" fromto="0.0 0.0 0.0 0.0 0.35 0.0" size="0.05" density="1000"/>
+          <site name="limb/mid/21" class="mirror_growth_site" pos="0.0 0.2 0.0"/>
+          <site name="limb/btm/21" class="mirror_growth_site" pos="0.0 0.35 0.0"/>
+          <site name="limb/btm_pos/21" class="btm_pos_site" pos="0.0 0.4 0.0"/>
+          <site name="limb/touch/21" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.0 0.35 0.0" type="capsule"/>
+        </body>
+        <body name="limb/22" pos="-0.35 -0.05 0.0">
+          <joint name="limbx/22" type="hinge" class="normal_joint" range="-45 45" pos="0.0 0.05 0.0" axis="1.0 0.0 0.0"/>
+          <geom name="limb/22" type="capsule" fromto="0.0 0.0 0.0 0.0 -0.35 0.0" size="0.05" density="1000"/>
+          <site name="limb/mid/22" class="mirror_growth_site" pos="0.0 -0.2 0.0"/>
+          <site name="limb/btm/22" class="mirror_growth_site" pos="0.0 -0.35 0.0"/>
+          <site name="limb/btm_pos/22" class="btm_pos_site" pos="0.0 -0.4 0.0"/>
+          <site name="limb/touch/22" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.0 -0.35 0.0" type="capsule"/>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+  <actuator>
+    <motor joint="limbx/14" gear="300" name="limbx/14"/>
+    <motor joint="limbx/19" gear="200" name="limbx/19"/>
+    <motor joint="limby/19" gear="200" name="limby/19"/>
+    <motor joint="limbx/23" gear="200" name="limbx/23"/>
+    <motor joint="limby/23" gear="300" name="limby/23"/>
+    <motor joint="limbx/25" gear="200" name="limbx/25"/>
+    <motor joint="limby/25" gear="200" name="limby/25"/>
+    <motor joint="limbx/20" gear="200" name="limbx/20"/>
+    <motor joint="limby/20" gear="200" name="limby/20"/>
+    <motor joint="limbx/24" gear="200" name="limbx/24"/>
+    <motor joint="limby/24" gear="300" name="limby/24"/>
+    <motor joint="limbx/26" gear="200" name="limbx/26"/>
+    <motor joint="limby/26" gear="200" name="limby/26"/>
+    <motor joint="limbx/21" gear="150" name="limbx/21"/>
+    <motor joint="limbx/22" gear="150" name="limbx/22"/>
+  </actuator>
+  <sensor>
+    <accelerometer name="torso_accel" site="root"/>
+    <gyro name="torso_gyro" site="root"/>
+    <velocimeter name="torso_vel" site="root"/>
+    <subtreeangmom name="unimal_am" body="torso/0"/>
+    <touch name="torso/0" site="torso/touch/0"/>
+    <touch name="limb/14" site="limb/touch/14"/>
+    <touch name="limb/19" site="limb/touch/19"/>
+    <touch name="limb/23" site="limb/touch/23"/>
+    <touch name="limb/25" site="limb/touch/25"/>
+    <touch name="limb/20" site="limb/touch/20"/>
+    <touch name="limb/24" site="limb/touch/24"/>
+    <touch name="limb/26" site="limb/touch/26"/>
+    <touch name="limb/21" site="limb/touch/21"/>
+    <touch name="limb/22" site="limb/touch/22"/>
+  </sensor>
+  <!-- height-field assets (none) -->
+  <asset/>
+  <!-- self-contacts excluded: limbs touching at rest -->
+  <contact>
+    <exclude name="limb/19:limb/20" body1="limb/19" body2="limb/20"/>
+  </contact>
+  <asset>
+    <material name="grid" texture="grid" texrepeat="1 1" texuniform="true" reflectance="0"/>
+    <material name="self" rgba=".7 .5 .3 1"/>
+  </asset>
+  <asset>
+    <texture name="grid" type="2d" builtin="checker" rgb1=".1 .2 .3" rgb2=".2 .3 .4" width="300" height="300" mark="edge" markrgb=".2 .3 .4"/>
+    <texture name="skybox" type="skybox" builtin="gradient" rgb1=".4 .6 .8" rgb2="0 0 0" width="64" height="64"/>
+  </asset>
+  <visual>
+    <headlight ambient=".4 .4 .4" diffuse=".8 .8 .8" specular="0.1 0.1 0.1"/>
+    <map znear=".01"/>
+    <quality shadowsize="2048"/>
+  </visual>
+</mujoco>

@@ -1,0 +1,172 @@
+<?xml version='1.0' encoding='UTF-8'?>
+<mujoco model="unimal">
+  <compiler angle="degree"/>
+  <size njmax="2000" nconmax="500"/>
+  <option timestep="0.005">
+    <flag filterparent="disable"/>
+  </option>
+  <default>
+    <!-- motors: torque = gear * ctrl, ctrl in [-1, 1] -->
+    <motor ctrlrange="-1 1" ctrllimited="true"/>
+    <!-- joint classes -->
+    <default class="normal_joint">
+      <joint type="hinge" damping="1" stiffness="1" armature="1" limited="true" range="-120 120" solimplimit="0 0.99 0.01"/>
+    </default>
+    <default class="walker_joint">
+      <joint type="hinge" damping="0.2" stiffness="1" armature=".01" limited="true" range="-120 120" solimplimit="0 0.99 0.01"/>
+    </default>
+    <default class="stiff_joint">
+      <joint type="hinge" damping="5" stiffness="10" armature=".01" limited="true" solimplimit="0 0.99 0.01"/>
+    </default>
+    <default class="free">
+      <joint limited="false" damping="0" armature="0" stiffness="0"/>
+    </default>
+    <default class="growth_site">
+      <site size="1e-6 1e-6 1e-6"/>
+    </default>
+    <default class="torso_growth_site">
+      <site size="1e-6 1e-6 1e-6"/>
+    </default>
+    <default class="mirror_growth_site">
+      <site size="1e-6 1e-6 1e-6"/>
+    </default>
+    <default class="btm_pos_site">
+      <site size="1e-6 1e-6 1e-6"/>
+    </default>
+    <default class="box_face_site">
+      <site size="1e-6 1e-6 1e-6"/>
+    </default>
+    <default class="imu_vel">
+      <site type="box" size="0.05" rgba="1 0 0 1"/>
+    </default>
+    <default class="touch_site">
+      <site group="3" rgba="0 0 1 .3"/>
+    </default>
+    <!-- geoms -->
+    <geom type="capsule" condim="3" friction="0.7 0.1 0.1" material="self"/>
+  </default>
+  <worldbody>
+    <light diffuse="1 1 1" directional="true" pos="0 0 8" dir="0 0 -1" specular=".1 .1 .1"/>
+    <!-- no floor: z = 0 is the floor level the robot stands on -->
+    <body name="torso/0" pos="0 0 0.84">
+      <joint name="root" type="free" class="free"/>
+      <site name="root" class="imu_vel"/>
+      <geom name="torso/0" type="sphere" size="0.1" condim="3" density="800"/>
+      <camera name="side" pos="0 -7 2" xyaxes="1 0 0 0 1 2" mode="trackcom"/>
+      <site name="torso/0" class="growth_site" pos="0 0 0"/>
+      <site name="torso/btm_pos/0" class="btm_pos_site" pos="0 0 -0.1"/>
+      <site name="torso/touch/0" class="touch_site" size="0.11"/>
+      <site name="torso/horizontal_y/0" class="torso_growth_site" pos="-0.1 0 0"/>
+      <body name="limb/0" pos="0.0 0.1 0.0">
+        <joint name="limby/0" type="hinge" class="normal_joint" range="-60 0" pos="0.0 -0.05 0.0" axis="0.0 0.0 1.0"/>
+        <geom name="limb/0" type="capsule" fromto="0.0 0.0 0.0 0.0 0.25 0.0" size="0.05" density="900"/>
+        <site name="limb/mid/0" class="mirror_growth_site" pos="0.0 0.15 0.0"/>
+        <site name="limb/btm/0" class="mirror_growth_site" pos="0.0 0.25 0.0"/>
+        <site name="limb/btm_pos/0" class="btm_pos_site" pos="0.0 0.3 0.0"/>
+        <site name="limb/touch/0" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.0 0.25 0.0" type="capsule"/>
+        <body name="limb/8" pos="0.0 0.15 -0.05">
+          <joint name="limby/8" type="hinge" class="normal_joint" range="0 45" pos="0.0 0.0 0.05" axis="0.0 1.0 0.0"/>
+          <geom name="limb/8" type="capsule" fromto="0.0 0.0 0.0 0.0 0.0 -0.35" size="0.05" density="900"/>
+          <site name="limb/mid/8" class="mirror_growth_site" pos="0.0 0.0 -0.2"/>
+          <site name="limb/btm/8" class="mirror_growth_site" pos="0.0 0.0 -0.35"/>
+          <site name="limb/btm_pos/8" class="btm_pos_site" pos="0.0 0.0 -0.4"/>
+          <site name="limb/touch/8" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.0 0.0 -0.35" type="capsule"/>
+          <body name="limb/10" pos="0.05 0.0 -0.2">
+            <joint name="limby/10" type="hinge" class="normal_joint" range="-60 30" pos="-0.05 0.0 0.0" axis="0.0 1.0 0.0"/>
+            <geom name="limb/10" type="capsule" fromto="0.0 0.0 0.0 0.35 0.0 0.0" size="0.05" density="900"/>
+            <site name="limb/mid/10" class="mirror_growth_site" pos="0.2 0.0 0.0"/>
+            <site name="limb/btm/10" class="mirror_growth_site" pos="0.35 0.0 0.0"/>
+            <site name="limb/btm_pos/10" class="btm_pos_site" pos="0.4 0.0 0.0"/>
+            <site name="limb/touch/10" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.35 0.0 0.0" type="capsule"/>
+            <body name="limb/12" pos="0.31 0.0 -0.04">
+              <joint name="limbx/12" type="hinge" class="normal_joint" range="-60 0" pos="0.04 0.0 0.04" axis="0.7071 0.0 -0.7071"/>
+              <joint name="limby/12" type="hinge" class="normal_joint" range="-60 60" pos="0.04 0.0 0.04" axis="0.0 1.0 0.0"/>
+              <geom name="limb/12" type="capsule" fromto="0.0 0.0 0.0 -0.32 0.0 -0.32" size="0.05" density="900"/>
+              <site name="limb/mid/12" class="mirror_growth_site" pos="-0.18 0.0 -0.18"/>
+              <site name="limb/btm/12" class="mirror_growth_site" pos="-0.32 0.0 -0.32"/>
+              <site name="limb/btm_pos/12" class="btm_pos_site" pos="-0.35 0.0 -0.35"/>
+              <site name="limb/touch/12" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 -0.32 0.0 -0.32" type="capsule"/>
+            </body>
+          </body>
+        </body>
+      </body>
+      <body name="limb/1" pos="0.0 -0.1 0.0">
+        <joint name="limby/1" type="hinge" class="normal_joint" range="-60 0" pos="0.0 0.05 0.0" axis="0.0 0.0 -1.0"/>
+        <geom name="limb/1" type="capsule" fromto="0.0 0.0 0.0 0.0 -0.25 0.0" size="0.05" density="900"/>
+        <site name="limb/mid/1" class="mirror_growth_site" pos="0.0 -0.15 0.0"/>
+        <site name="limb/btm/1" class="mirror_growth_site" pos="0.0 -0.25 0.0"/>
+        <site name="limb/btm_pos/1" class="btm_pos_site" pos="0.0 -0.3 0.0"/>
+        <site name="limb/touch/1" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.0 -0.25 0.0" type="capsule"/>
+        <body name="limb/9" pos="0.0 -0.15 -0.05">
+          <joint name="limby/9" type="hinge" class="normal_joint" range="0 45" pos="0.0 0.0 0.05" axis="0.0 1.0 0.0"/>
+          <geom name="limb/9" type="capsule" fromto="0.0 0.0 0.0 0.0 0.0 -0.35" size="0.05" density="900"/>
+          <site name="limb/mid/9" class="mirror_growth_site" pos="0.0 0.0 -0.2"/>
+          <site name="limb/btm/9" class="mirror_growth_site" pos="0.0 0.0 -0.35"/>
+          <site name="limb/btm_pos/9" class="btm_pos_site" pos="0.0 0.0 -0.4"/>
+          <site name="limb/touch/9" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.0 0.0 -0.35" type="capsule"/>
+          <body name="limb/11" pos="0.05 0.0 -0.2">
+            <joint name="limby/11" type="hinge" class="normal_joint" range="-60 30" pos="-0.05 0.0 0.0" axis="0.0 1.0 0.0"/>
+            <geom name="limb/11" type="capsule" fromto="0.0 0.0 0.0 0.35 0.0 0.0" size="0.05" density="900"/>
+            <site name="limb/mid/11" class="mirror_growth_site" pos="0.2 0.0 0.0"/>
+            <site name="limb/btm/11" class="mirror_growth_site" pos="0.35 0.0 0.0"/>
+            <site name="limb/btm_pos/11" class="btm_pos_site" pos="0.4 0.0 0.0"/>
+            <site name="limb/touch/11" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.35 0.0 0.0" type="capsule"/>
+            <body name="limb/13" pos="0.31 0.0 -0.04">
+              <joint name="limbx/13" type="hinge" class="normal_joint" range="-60 0" pos="0.04 0.0 0.04" axis="0.7071 0.0 -0.7071"/>
+              <joint name="limby/13" type="hinge" class="normal_joint" range="-60 60" pos="0.04 0.0 0.04" axis="0.0 1.0 0.0"/>
+              <geom name="limb/13" type="capsule" fromto="0.0 0.0 0.0 -0.32 0.0 -0.32" size="0.05" density="900"/>
+              <site name="limb/mid/13" class="mirror_growth_site" pos="-0.18 0.0 -0.18"/>
+              <site name="limb/btm/13" class="mirror_growth_site" pos="-0.32 0.0 -0.32"/>
+              <site name="limb/btm_pos/13" class="btm_pos_site" pos="-0.35 0.0 -0.35"/>
+              <site name="limb/touch/13" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 -0.32 0.0 -0.32" type="capsule"/>
+            </body>
+          </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+  <actuator>
+    <motor joint="limby/0" gear="150" name="limby/0"/>
+    <motor joint="limby/8" gear="250" name="limby/8"/>
+    <motor joint="limby/10" gear="150" name="limby/10"/>
+    <motor joint="limbx/12" gear="150" name="limbx/12"/>
+    <motor joint="limby/12" gear="200" name="limby/12"/>
+    <motor joint="limby/1" gear="150" name="limby/1"/>
+    <motor joint="limby/9" gear="250" name="limby/9"/>
+    <motor joint="limby/11" gear="150" name="limby/11"/>
+    <motor joint="limbx/13" gear="150" name="limbx/13"/>
+    <motor joint="limby/13" gear="200" name="limby/13"/>
+  </actuator>
+  <sensor>
+    <accelerometer name="torso_accel" site="root"/>
+    <gyro name="torso_gyro" site="root"/>
+    <velocimeter name="torso_vel" site="root"/>
+    <subtreeangmom name="unimal_am" body="torso/0"/>
+    <touch name="torso/0" site="torso/touch/0"/>
+    <touch name="limb/0" site="limb/touch/0"/>
+    <touch name="limb/8" site="limb/touch/8"/>
+    <touch name="limb/10" site="limb/touch/10"/>
+    <touch name="limb/12" site="limb/touch/12"/>
+    <touch name="limb/1" site="limb/touch/1"/>
+    <touch name="limb/9" site="limb/touch/9"/>
+    <touch name="limb/11" site="limb/touch/11"/>
+    <touch name="limb/13" site="limb/touch/13"/>
+  </sensor>
+  <!-- height-field assets (none) -->
+  <asset/>
+  <!-- self-contacts excluded: limbs touching at rest -->
+  <contact/>
+  <asset>
+    <material name="grid" texture="grid" texrepeat="1 1" texuniform="true" reflectance="0"/>
+    <material name="self" rgba=".7 .5 .3 1"/>
+  </asset>
+  <asset>
+    <texture name="grid" type="2d" builtin="checker" rgb1=".1 .2 .3" rgb2=".2 .3 .4" width="300" height="300" mark="edge" markrgb=".2 .3 .4"/>
+    <texture name="skybox" type="skybox" builtin="gradient" rgb1=".4 .6 .8" rgb2="0 0 0" width="64" height="64"/>
+  </asset>
+  <visual>
+    <headlight ambient=".4 .4 .4" diffuse=".8 .8 .8" specular="0.1 0.1 0.1"/>
+    <map znear=".01"/>
+    <quality shadowsize="2048"/>
+  </visual>
+</mujoco>

@@ -1,0 +1,172 @@
+<?xml version='1.0' encoding='UTF-8'?>
+<mujoco model="unimal">
+  <compiler angle="degree"/>
+  <size njmax="2000" nconmax="500"/>
+  <option timestep="0.005">
+    <flag filterparent="disable"/>
+  </option>
+  <default>
+    <!-- motors: torque = gear * ctrl, ctrl in [-1, 1] -->
+    <motor ctrlrange="-1 1" ctrllimited="true"/>
+    <!-- joint classes -->
+    <default class="normal_joint">
+      <joint type="hinge" damping="1" stiffness="1" armature="1" limited="true" range="-120 120" solimplimit="0 0.99 0.01"/>
+    </default>
+    <default class="walker_joint">
+      <joint type="hinge" damping="0.2" stiffness="1" armature=".01" limited="true" range="-120 120" solimplimit="0 0.99 0.01"/>
+    </default>
+    <default class="stiff_joint">
+      <joint type="hinge" damping="5" stiffness="10" armature=".01" limited="true" solimplimit="0 0.99 0.01"/>
+    </default>
+    <default class="free">
+      <joint limited="false" damping="0" armature="0" stiffness="0"/>
+    </default>
+    <default class="growth_site">
+      <site size="1e-6 1e-6 1e-6"/>
+    </default>
+    <default class="torso_growth_site">
+      <site size="1e-6 1e-6 1e-6"/>
+    </default>
+    <default class="mirror_growth_site">
+      <site size="1e-6 1e-6 1e-6"/>
+    </default>
+    <default class="btm_pos_site">
+      <site size="1e-6 1e-6 1e-6"/>
+    </default>
+    <default class="box_face_site">
+      <site size="1e-6 1e-6 1e-6"/>
+    </default>
+    <default class="imu_vel">
+      <site type="box" size="0.05" rgba="1 0 0 1"/>
+    </default>
+    <default class="touch_site">
+      <site group="3" rgba="0 0 1 .3"/>
+    </default>
+    <!-- geoms -->
+    <geom type="capsule" condim="3" friction="0.7 0.1 0.1" material="self"/>
+  </default>
+  <worldbody>
+    <light diffuse="1 1 1" directional="true" pos="0 0 8" dir="0 0 -1" specular=".1 .1 .1"/>
+    <!-- no floor: z = 0 is the floor level the robot stands on -->
+    <body name="torso/0" pos="0 0 1.04">
+      <joint name="root" type="free" class="free"/>
+      <site name="root" class="imu_vel"/>
+      <geom name="torso/0" type="sphere" size="0.1" condim="3" density="500"/>
+      <camera name="side" pos="0 -7 2" xyaxes="1 0 0 0 1 2" mode="trackcom"/>
+      <site name="torso/0" class="growth_site" pos="0 0 0"/>
+      <site name="torso/btm_pos/0" class="btm_pos_site" pos="0 0 -0.1"/>
+      <site name="torso/touch/0" class="touch_site" size="0.11"/>
+      <site name="torso/horizontal_y/0" class="torso_growth_site" pos="-0.1 0 0"/>
+      <body name="limb/0" pos="0.05 0.05 -0.07">
+        <joint name="limbx/0" type="hinge" class="normal_joint" range="-30 30" pos="-0.02 -0.03 0.04" axis="0.8507 -0.1493 0.5041"/>
+        <joint name="limby/0" type="hinge" class="normal_joint" range="-60 30" pos="-0.02 -0.03 0.04" axis="-0.1493 0.8507 0.5041"/>
+        <geom name="limb/0" type="capsule" fromto="0.0 0.0 0.0 0.23 0.23 -0.32" size="0.05" density="1000"/>
+        <site name="limb/mid/0" class="mirror_growth_site" pos="0.13 0.12 -0.18"/>
+        <site name="limb/btm/0" class="mirror_growth_site" pos="0.23 0.23 -0.32"/>
+        <site name="limb/btm_pos/0" class="btm_pos_site" pos="0.25 0.25 -0.35"/>
+        <site name="limb/touch/0" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.23 0.23 -0.32" type="capsule"/>
+        <body name="limb/23" pos="0.09 0.12 -0.22">
+          <joint name="limby/23" type="hinge" class="normal_joint" range="0 90" pos="0.04 0.0 0.04" axis="0.0 1.0 0.0"/>
+          <geom name="limb/23" type="capsule" fromto="0.0 0.0 0.0 -0.18 0.0 -0.18" size="0.05" density="1000"/>
+          <site name="limb/mid/23" class="mirror_growth_site" pos="-0.11 0.0 -0.11"/>
+          <site name="limb/btm/23" class="mirror_growth_site" pos="-0.18 0.0 -0.18"/>
+          <site name="limb/btm_pos/23" class="btm_pos_site" pos="-0.21 0.0 -0.21"/>
+          <site name="limb/touch/23" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 -0.18 0.0 -0.18" type="capsule"/>
+        </body>
+        <body name="limb/25" pos="0.28 0.23 -0.32">
+          <joint name="limby/25" type="hinge" class="normal_joint" range="0 30" pos="-0.05 0.0 0.0" axis="0.0 1.0 0.0"/>
+          <geom name="limb/25" type="capsule" fromto="0.0 0.0 0.0 0.45 0.0 0.0" size="0.05" density="1000"/>
+          <site name="limb/mid/25" class="mirror_growth_site" pos="0.25 0.0 0.0"/>
+          <site name="limb/btm/25" class="mirror_growth_site" pos="0.45 0.0 0.0"/>
+          <site name="limb/btm_pos/25" class="btm_pos_site" pos="0.5 0.0 0.0"/>
+          <site name="limb/touch/25" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.45 0.0 0.0" type="capsule"/>
+          <body name="limb/27" pos="0.45 0.0 -0.05">
+            <joint name="limby/27" type="hinge" class="normal_joint" range="0 45" pos="0.0 0.0 0.05" axis="0.0 1.0 0.0"/>
+            <geom name="limb/27" type="capsule" fromto="0.0 0.0 0.0 0.0 0.0 -0.35" size="0.05" density="1000"/>
+            <site name="limb/mid/27" class="mirror_growth_site" pos="0.0 0.0 -0.2"/>
+            <site name="limb/btm/27" class="mirror_growth_site" pos="0.0 0.0 -0.35"/>
+            <site name="limb/btm_pos/27" class="btm_pos_site" pos="0.0 0.0 -0.4"/>
+            <site name="limb/touch/27" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.0 0.0 -0.35" type="capsule"/>
+          </body>
+        </body>
+      </body>
+      <body name="limb/1" pos="0.05 -0.05 -0.07">
+        <joint name="limbx/1" type="hinge" class="normal_joint" range="-30 30" pos="-0.02 0.03 0.04" axis="0.8507 0.1493 0.5041"/>
+        <joint name="limby/1" type="hinge" class="normal_joint" range="-60 30" pos="-0.02 0.03 0.04" axis="0.1493 0.8507 -0.5041"/>
+        <geom name="limb/1" type="capsule" fromto="0.0 0.0 0.0 0.23 -0.23 -0.32" size="0.05" density="1000"/>
+        <site name="limb/mid/1" class="mirror_growth_site" pos="0.13 -0.12 -0.18"/>
+        <site name="limb/btm/1" class="mirror_growth_site" pos="0.23 -0.23 -0.32"/>
+        <site name="limb/btm_pos/1" class="btm_pos_site" pos="0.25 -0.25 -0.35"/>
+        <site name="limb/touch/1" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.23 -0.23 -0.32" type="capsule"/>
+        <body name="limb/24" pos="0.09 -0.12 -0.22">
+          <joint name="limby/24" type="hinge" class="normal_joint" range="0 90" pos="0.04 0.0 0.04" axis="0.0 1.0 0.0"/>
+          <geom name="limb/24" type="capsule" fromto="0.0 0.0 0.0 -0.18 0.0 -0.18" size="0.05" density="1000"/>
+          <site name="limb/mid/24" class="mirror_growth_site" pos="-0.11 0.0 -0.11"/>
+          <site name="limb/btm/24" class="mirror_growth_site" pos="-0.18 0.0 -0.18"/>
+          <site name="limb/btm_pos/24" class="btm_pos_site" pos="-0.21 0.0 -0.21"/>
+          <site name="limb/touch/24" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 -0.18 0.0 -0.18" type="capsule"/>
+        </body>
+        <body name="limb/26" pos="0.28 -0.23 -0.32">
+          <joint name="limby/26" type="hinge" class="normal_joint" range="0 30" pos="-0.05 0.0 0.0" axis="0.0 1.0 0.0"/>
+          <geom name="limb/26" type="capsule" fromto="0.0 0.0 0.0 0.45 0.0 0.0" size="0.05" density="1000"/>
+          <site name="limb/mid/26" class="mirror_growth_site" pos="0.25 0.0 0.0"/>
+          <site name="limb/btm/26" class="mirror_growth_site" pos="0.45 0.0 0.0"/>
+          <site name="limb/btm_pos/26" class="btm_pos_site" pos="0.5 0.0 0.0"/>
+          <site name="limb/touch/26" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.45 0.0 0.0" type="capsule"/>
+          <body name="limb/28" pos="0.45 0.0 -0.05">
+            <joint name="limby/28" type="hinge" class="normal_joint" range="0 45" pos="0.0 0.0 0.05" axis="0.0 1.0 0.0"/>
+            <geom name="limb/28" type="capsule" fromto="0.0 0.0 0.0 0.0 0.0 -0.35" size="0.05" density="1000"/>
+            <site name="limb/mid/28" class="mirror_growth_site" pos="0.0 0.0 -0.2"/>
+            <site name="limb/btm/28" class="mirror_growth_site" pos="0.0 0.0 -0.35"/>
+            <site name="limb/btm_pos/28" class="btm_pos_site" pos="0.0 0.0 -0.4"/>
+            <site name="limb/touch/28" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.0 0.0 -0.35" type="capsule"/>
+          </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+  <actuator>
+    <motor joint="limbx/0" gear="150" name="limbx/0"/>
+    <motor joint="limby/0" gear="150" name="limby/0"/>
+    <motor joint="limby/23" gear="200" name="limby/23"/>
+    <motor joint="limby/25" gear="150" name="limby/25"/>
+    <motor joint="limby/27" gear="250" name="limby/27"/>
+    <motor joint="limbx/1" gear="150" name="limbx/1"/>
+    <motor joint="limby/1" gear="150" name="limby/1"/>
+    <motor joint="limby/24" gear="200" name="limby/24"/>
+    <motor joint="limby/26" gear="150" name="limby/26"/>
+    <motor joint="limby/28" gear="250" name="limby/28"/>
+  </actuator>
+  <sensor>
+    <accelerometer name="torso_accel" site="root"/>
+    <gyro name="torso_gyro" site="root"/>
+    <velocimeter name="torso_vel" site="root"/>
+    <subtreeangmom name="unimal_am" body="torso/0"/>
+    <touch name="torso/0" site="torso/touch/0"/>
+    <touch name="limb/0" site="limb/touch/0"/>
+    <touch name="limb/23" site="limb/touch/23"/>
+    <touch name="limb/25" site="limb/touch/25"/>
+    <touch name="limb/27" site="limb/touch/27"/>
+    <touch name="limb/1" site="limb/touch/1"/>
+    <touch name="limb/24" site="limb/touch/24"/>
+    <touch name="limb/26" site="limb/touch/26"/>
+    <touch name="limb/28" site="limb/touch/28"/>
+  </sensor>
+  <!-- height-field assets (none) -->
+  <asset/>
+  <!-- self-contacts excluded: limbs touching at rest -->
+  <contact/>
+  <asset>
+    <material name="grid" texture="grid" texrepeat="1 1" texuniform="true" reflectance="0"/>
+    <material name="self" rgba=".7 .5 .3 1"/>
+  </asset>
+  <asset>
+    <texture name="grid" type="2d" builtin="checker" rgb1=".1 .2 .3" rgb2=".2 .3 .4" width="300" height="300" mark="edge" markrgb=".2 .3 .4"/>
+    <texture name="skybox" type="skybox" builtin="gradient" rgb1=".4 .6 .8" rgb2="0 0 0" width="64" height="64"/>
+  </asset>
+  <visual>
+    <headlight ambient=".4 .4 .4" diffuse=".8 .8 .8" specular="0.1 0.1 0.1"/>
+    <map znear=".01"/>
+    <quality shadowsize="2048"/>
+  </visual>
+</mujoco>

@@ -1,0 +1,170 @@
+<?xml version='1.0' encoding='UTF-8'?>
+<mujoco model="unimal">
+  <compiler angle="degree"/>
+  <size njmax="2000" nconmax="500"/>
+  <option timestep="0.005">
+    <flag filterparent="disable"/>
+  </option>
+  <default>
+    <!-- motors: torque = gear * ctrl, ctrl in [-1, 1] -->
+    <motor ctrlrange="-1 1" ctrllimited="true"/>
+    <!-- joint classes -->
+    <default class="normal_joint">
+      <joint type="hinge" damping="1" stiffness="1" armature="1" limited="true" range="-120 120" solimplimit="0 0.99 0.01"/>
+    </default>
+    <default class="walker_joint">
+      <joint type="hinge" damping="0.2" stiffness="1" armature=".01" limited="true" range="-120 120" solimplimit="0 0.99 0.01"/>
+    </default>
+    <default class="stiff_joint">
+      <joint type="hinge" damping="5" stiffness="10" armature=".01" limited="true" solimplimit="0 0.99 0.01"/>
+    </default>
+    <default class="free">
+      <joint limited="false" damping="0" armature="0" stiffness="0"/>
+    </default>
+    <default class="growth_site">
+      <site size="1e-6 1e-6 1e-6"/>
+    </default>
+    <default class="torso_growth_site">
+      <site size="1e-6 1e-6 1e-6"/>
+    </default>
+    <default class="mirror_growth_site">
+      <site size="1e-6 1e-6 1e-6"/>
+    </default>
+    <default class="btm_pos_site">
+      <site size="1e-6 1e-6 1e-6"/>
+    </default>
+    <default class="box_face_site">
+      <site size="1e-6 1e-6 1e-6"/>
+    </default>
+    <default class="imu_vel">
+      <site type="box" size="0.05" rgba="1 0 0 1"/>
+    </default>
+    <default class="touch_site">
+      <site group="3" rgba="0 0 1 .3"/>
+    </default>
+    <!-- geoms -->
+    <geom type="capsule" condim="3" friction="0.7 0.1 0.1" material="self"/>
+  </default>
+  <worldbody>
+    <light diffuse="1 1 1" directional="true" pos="0 0 8" dir="0 0 -1" specular=".1 .1 .1"/>
+    <!-- no floor: z = 0 is the floor level the robot stands on -->
+    <body name="torso/0" pos="0 0 1.0">
+      <joint name="root" type="free" class="free"/>
+      <site name="root" class="imu_vel"/>
+      <geom name="torso/0" type="sphere" size="0.1" condim="3" density="500"/>
+      <camera name="side" pos="0 -7 2" xyaxes="1 0 0 0 1 2" mode="trackcom"/>
+      <site name="torso/0" class="growth_site" pos="0 0 0"/>
+      <site name="torso/btm_pos/0" class="btm_pos_site" pos="0 0 -0.1"/>
+      <site name="torso/touch/0" class="touch_site" size="0.11"/>
+      <site name="torso/horizontal_y/0" class="torso_growth_site" pos="-0.1 0 0"/>
+      <body name="limb/6" pos="-0.05 0.05 -0.07">
+        <joint name="limbx/6" type="hinge" class="normal_joint" range="-90 0" pos="0.03 -0.02 0.04" axis="0.8507 0.1493 -0.5041"/>
+        <geom name="limb/6" type="capsule" fromto="0.0 0.0 0.0 -0.23 0.23 -0.32" size="0.05" density="900"/>
+        <site name="limb/mid/6" class="mirror_growth_site" pos="-0.12 0.13 -0.18"/>
+        <site name="limb/btm/6" class="mirror_growth_site" pos="-0.23 0.23 -0.32"/>
+        <site name="limb/btm_pos/6" class="btm_pos_site" pos="-0.25 0.25 -0.35"/>
+        <site name="limb/touch/6" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 -0.23 0.23 -0.32" type="capsule"/>
+        <body name="limb/10" pos="-0.12 0.13 -0.23">
+          <joint name="limbx/10" type="hinge" class="normal_joint" range="-90 0" pos="0.0 0.0 0.05" axis="1.0 0.0 0.0"/>
+          <geom name="limb/10" type="capsule" fromto="0.0 0.0 0.0 0.0 0.0 -0.45" size="0.05" density="900"/>
+          <site name="limb/mid/10" class="mirror_growth_site" pos="0.0 0.0 -0.25"/>
+          <site name="limb/btm/10" class="mirror_growth_site" pos="0.0 0.0 -0.45"/>
+          <site name="limb/btm_pos/10" class="btm_pos_site" pos="0.0 0.0 -0.5"/>
+          <site name="limb/touch/10" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.0 0.0 -0.45" type="capsule"/>
+        </body>
+      </body>
+      <body name="limb/7" pos="-0.05 -0.05 -0.07">
+        <joint name="limbx/7" type="hinge" class="normal_joint" range="-90 0" pos="0.03 0.02 0.04" axis="0.8507 -0.1493 -0.5041"/>
+        <geom name="limb/7" type="capsule" fromto="0.0 0.0 0.0 -0.23 -0.23 -0.32" size="0.05" density="900"/>
+        <site name="limb/mid/7" class="mirror_growth_site" pos="-0.12 -0.13 -0.18"/>
+        <site name="limb/btm/7" class="mirror_growth_site" pos="-0.23 -0.23 -0.32"/>
+        <site name="limb/btm_pos/7" class="btm_pos_site" pos="-0.25 -0.25 -0.35"/>
+        <site name="limb/touch/7" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 -0.23 -0.23 -0.32" type="capsule"/>
+        <body name="limb/11" pos="-0.12 -0.13 -0.23">
+          <joint name="limbx/11" type="hinge" class="normal_joint" range="-90 0" pos="0.0 0.0 0.05" axis="1.0 0.0 0.0"/>
+          <geom name="limb/11" type="capsule" fromto="0.0 0.0 0.0 0.0 0.0 -0.45" size="0.05" density="900"/>
+          <site name="limb/mid/11" class="mirror_growth_site" pos="0.0 0.0 -0.25"/>
+          <site name="limb/btm/11" class="mirror_growth_site" pos="0.0 0.0 -0.45"/>
+          <site name="limb/btm_pos/11" class="btm_pos_site" pos="0.0 0.0 -0.5"/>
+          <site name="limb/touch/11" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.0 0.0 -0.45" type="capsule"/>
+        </body>
+      </body>
+      <body name="limb/12" pos="0.05 0.05 -0.07">
+        <joint name="limbx/12" type="hinge" class="normal_joint" range="0 60" pos="-0.02 -0.03 0.04" axis="0.8451 -0.1429 0.5151"/>
+        <geom name="limb/12" type="capsule" fromto="0.0 0.0 0.0 0.13 0.12 -0.18" size="0.05" density="900"/>
+        <site name="limb/mid/12" class="mirror_growth_site" pos="0.08 0.08 -0.11"/>
+        <site name="limb/btm/12" class="mirror_growth_site" pos="0.13 0.12 -0.18"/>
+        <site name="limb/btm_pos/12" class="btm_pos_site" pos="0.15 0.15 -0.21"/>
+        <site name="limb/touch/12" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.13 0.12 -0.18" type="capsule"/>
+        <body name="limb/14" pos="0.08 0.08 -0.16">
+          <joint name="limby/14" type="hinge" class="normal_joint" range="-45 0" pos="0.0 0.0 0.05" axis="0.0 1.0 0.0"/>
+          <geom name="limb/14" type="capsule" fromto="0.0 0.0 0.0 0.0 0.0 -0.45" size="0.05" density="900"/>
+          <site name="limb/mid/14" class="mirror_growth_site" pos="0.0 0.0 -0.25"/>
+          <site name="limb/btm/14" class="mirror_growth_site" pos="0.0 0.0 -0.45"/>
+          <site name="limb/btm_pos/14" class="btm_pos_site" pos="0.0 0.0 -0.5"/>
+          <site name="limb/touch/14" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.0 0.0 -0.45" type="capsule"/>
+        </body>
+      </body>
+      <body name="limb/13" pos="0.05 -0.05 -0.07">
+        <joint name="limbx/13" type="hinge" class="normal_joint" range="0 60" pos="-0.02 0.03 0.04" axis="0.8451 0.1429 0.5151"/>
+        <geom name="limb/13" type="capsule" fromto="0.0 0.0 0.0 0.13 -0.12 -0.18" size="0.05" density="900"/>
+        <site name="limb/mid/13" class="mirror_growth_site" pos="0.08 -0.08 -0.11"/>
+        <site name="limb/btm/13" class="mirror_growth_site" pos="0.13 -0.12 -0.18"/>
+        <site name="limb/btm_pos/13" class="btm_pos_site" pos="0.15 -0.15 -0.21"/>
+        <site name="limb/touch/13" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.13 -0.12 -0.18" type="capsule"/>
+        <body name="limb/15" pos="0.08 -0.08 -0.16">
+          <joint name="limby/15" type="hinge" class="normal_joint" range="-45 0" pos="0.0 0.0 0.05" axis="0.0 1.0 0.0"/>
+          <geom name="limb/15" type="capsule" fromto="0.0 0.0 0.0 0.0 0.0 -0.45" size="0.05" density="900"/>
+          <site name="limb/mid/15" class="mirror_growth_site" pos="0.0 0.0 -0.25"/>
+          <site name="limb/btm/15" class="mirror_growth_site" pos="0.0 0.0 -0.45"/>
+          <site name="limb/btm_pos/15" class="btm_pos_site" pos="0.0 0.0 -0.5"/>
+          <site name="limb/touch/15" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.0 0.0 -0.45" type="capsule"/>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+  <actuator>
+    <motor joint="limbx/6" gear="250" name="limbx/6"/>
+    <motor joint="limbx/10" gear="200" name="limbx/10"/>
+    <motor joint="limbx/7" gear="250" name="limbx/7"/>
+    <motor joint="limbx/11" gear="200" name="limbx/11"/>
+    <motor joint="limbx/12" gear="150" name="limbx/12"/>
+    <motor joint="limby/14" gear="250" name="limby/14"/>
+    <motor joint="limbx/13" gear="150" name="limbx/13"/>
+    <motor joint="limby/15" gear="250" name="limby/15"/>
+  </actuator>
+  <sensor>
+    <accelerometer name="torso_accel" site="root"/>
+    <gyro name="torso_gyro" site="root"/>
+    <velocimeter name="torso_vel" site="root"/>
+    <subtreeangmom name="unimal_am" body="torso/0"/>
+    <touch name="torso/0" site="torso/touch/0"/>
+    <touch name="limb/6" site="limb/touch/6"/>
+    <touch name="limb/10" site="limb/touch/10"/>
+    <touch name="limb/7" site="limb/touch/7"/>
+    <touch name="limb/11" site="limb/touch/11"/>
+    <touch name="limb/12" site="limb/touch/12"/>
+    <touch name="limb/14" site="limb/touch/14"/>
+    <touch name="limb/13" site="limb/touch/13"/>
+    <touch name="limb/15" site="limb/touch/15"/>
+  </sensor>
+  <!-- height-field assets (none) -->
+  <asset/>
+  <!-- self-contacts excluded: limbs touching at rest -->
+  <contact>
+    <exclude name="limb/12:limb/13" body1="limb/12" body2="limb/13"/>
+  </contact>
+  <asset>
+    <material name="grid" texture="grid" texrepeat="1 1" texuniform="true" reflectance="0"/>
+    <material name="self" rgba=".7 .5 .3 1"/>
+  </asset>
+  <asset>
+    <texture name="grid" type="2d" builtin="checker" rgb1=".1 .2 .3" rgb2=".2 .3 .4" width="300" height="300" mark="edge" markrgb=".2 .3 .4"/>
+    <texture name="skybox" type="skybox" builtin="gradient" rgb1=".4 .6 .8" rgb2="0 0 0" width="64" height="64"/>
+  </asset>
+  <visual>
+    <headlight ambient=".4 .4 .4" diffuse=".8 .8 .8" specular="0.1 0.1 0.1"/>
+    <map znear=".01"/>
+    <quality shadowsize="2048"/>
+  </visual>
+</mujoco>

@@ -1,0 +1,172 @@
+<?xml version='1.0' encoding='UTF-8'?>
+<mujoco model="unimal">
+  <compiler angle="degree"/>
+  <size njmax="2000" nconmax="500"/>
+  <option timestep="0.005">
+    <flag filterparent="disable"/>
+  </option>
+  <default>
+    <!-- motors: torque = gear * ctrl, ctrl in [-1, 1] -->
+    <motor ctrlrange="-1 1" ctrllimited="true"/>
+    <!-- joint classes -->
+    <default class="normal_joint">
+      <joint type="hinge" damping="1" stiffness="1" armature="1" limited="true" range="-120 120" solimplimit="0 0.99 0.01"/>
+    </default>
+    <default class="walker_joint">
+      <joint type="hinge" damping="0.2" stiffness="1" armature=".01" limited="true" range="-120 120" solimplimit="0 0.99 0.01"/>
+    </default>
+    <default class="stiff_joint">
+      <joint type="hinge" damping="5" stiffness="10" armature=".01" limited="true" solimplimit="0 0.99 0.01"/>
+    </default>
+    <default class="free">
+      <joint limited="false" damping="0" armature="0" stiffness="0"/>
+    </default>
+    <default class="growth_site">
+      <site size="1e-6 1e-6 1e-6"/>
+    </default>
+    <default class="torso_growth_site">
+      <site size="1e-6 1e-6 1e-6"/>
+    </default>
+    <default class="mirror_growth_site">
+      <site size="1e-6 1e-6 1e-6"/>
+    </default>
+    <default class="btm_pos_site">
+      <site size="1e-6 1e-6 1e-6"/>
+    </default>
+    <default class="box_face_site">
+      <site size="1e-6 1e-6 1e-6"/>
+    </default>
+    <default class="imu_vel">
+      <site type="box" size="0.05" rgba="1 0 0 1"/>
+    </default>
+    <default class="touch_site">
+      <site group="3" rgba="0 0 1 .3"/>
+    </default>
+    <!-- geoms -->
+    <geom type="capsule" condim="3" friction="0.7 0.1 0.1" material="self"/>
+  </default>
+  <worldbody>
+    <light diffuse="1 1 1" directional="true" pos="0 0 8" dir="0 0 -1" specular=".1 .1 .1"/>
+    <!-- no floor: z = 0 is the floor level the robot stands on -->
+    <body name="torso/0" pos="0 0 0.65">
+      <joint name="root" type="free" class="free"/>
+      <site name="root" class="imu_vel"/>
+      <geom name="torso/0" type="sphere" size="0.1" condim="3" density="1000"/>
+      <camera name="side" pos="0 -7 2" xyaxes="1 0 0 0 1 2" mode="trackcom"/>
+      <site name="torso/0" class="growth_site" pos="0 0 0"/>
+      <site name="torso/btm_pos/0" class="btm_pos_site" pos="0 0 -0.1"/>
+      <site name="torso/touch/0" class="touch_site" size="0.11"/>
+      <site name="torso/horizontal_y/0" class="torso_growth_site" pos="-0.1 0 0"/>
+      <body name="limb/2" pos="-0.07 0.07 0.0">
+        <joint name="limby/2" type="hinge" class="normal_joint" range="-60 30" pos="0.04 -0.04 0.0" axis="0.5 0.5 0.7071"/>
+        <geom name="limb/2" type="capsule" fromto="0.0 0.0 0.0 -0.32 0.32 0.0" size="0.05" density="500"/>
+        <site name="limb/mid/2" class="mirror_growth_site" pos="-0.18 0.18 0.0"/>
+        <site name="limb/btm/2" class="mirror_growth_site" pos="-0.32 0.32 0.0"/>
+        <site name="limb/btm_pos/2" class="btm_pos_site" pos="-0.35 0.35 0.0"/>
+        <site name="limb/touch/2" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 -0.32 0.32 0.0" type="capsule"/>
+        <body name="limb/14" pos="-0.28 0.32 -0.04">
+          <joint name="limby/14" type="hinge" class="normal_joint" range="0 60" pos="-0.04 0.0 0.04" axis="0.0 1.0 0.0"/>
+          <geom name="limb/14" type="capsule" fromto="0.0 0.0 0.0 0.32 0.0 -0.32" size="0.05" density="500"/>
+          <site name="limb/mid/14" class="mirror_growth_site" pos="0.18 0.0 -0.18"/>
+          <site name="limb/btm/14" class="mirror_growth_site" pos="0.32 0.0 -0.32"/>
+          <site name="limb/btm_pos/14" class="btm_pos_site" pos="0.35 0.0 -0.35"/>
+          <site name="limb/touch/14" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.32 0.0 -0.32" type="capsule"/>
+        </body>
+        <body name="limb/16" pos="-0.13 0.18 0.0">
+          <joint name="limbx/16" type="hinge" class="normal_joint" range="-60 60" pos="-0.05 0.0 0.0" axis="0.0 0.0 1.0"/>
+          <joint name="limby/16" type="hinge" class="normal_joint" range="-45 45" pos="-0.05 0.0 0.0" axis="0.0 1.0 0.0"/>
+          <geom name="limb/16" type="capsule" fromto="0.0 0.0 0.0 0.45 0.0 0.0" size="0.05" density="500"/>
+          <site name="limb/mid/16" class="mirror_growth_site" pos="0.25 0.0 0.0"/>
+          <site name="limb/btm/16" class="mirror_growth_site" pos="0.45 0.0 0.0"/>
+          <site name="limb/btm_pos/16" class="btm_pos_site" pos="0.5 0.0 0.0"/>
+          <site name="limb/touch/16" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.45 0.0 0.0" type="capsule"/>
+          <body name="limb/18" pos="0.45 0.0 -0.05">
+            <joint name="limby/18" type="hinge" class="normal_joint" range="-60 60" pos="0.0 0.0 0.05" axis="0.0 1.0 0.0"/>
+            <geom name="limb/18" type="capsule" fromto="0.0 0.0 0.0 0.0 0.0 -0.35" size="0.05" density="500"/>
+            <site name="limb/mid/18" class="mirror_growth_site" pos="0.0 0.0 -0.2"/>
+            <site name="limb/btm/18" class="mirror_growth_site" pos="0.0 0.0 -0.35"/>
+            <site name="limb/btm_pos/18" class="btm_pos_site" pos="0.0 0.0 -0.4"/>
+            <site name="limb/touch/18" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.0 0.0 -0.35" type="capsule"/>
+          </body>
+        </body>
+      </body>
+      <body name="limb/3" pos="-0.07 -0.07 0.0">
+        <joint name="limby/3" type="hinge" class="normal_joint" range="-60 30" pos="0.04 0.04 0.0" axis="-0.5 0.5 -0.7071"/>
+        <geom name="limb/3" type="capsule" fromto="0.0 0.0 0.0 -0.32 -0.32 0.0" size="0.05" density="500"/>
+        <site name="limb/mid/3" class="mirror_growth_site" pos="-0.18 -0.18 0.0"/>
+        <site name="limb/btm/3" class="mirror_growth_site" pos="-0.32 -0.32 0.0"/>
+        <site name="limb/btm_pos/3" class="btm_pos_site" pos="-0.35 -0.35 0.0"/>
+        <site name="limb/touch/3" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 -0.32 -0.32 0.0" type="capsule"/>
+        <body name="limb/15" pos="-0.28 -0.32 -0.04">
+          <joint name="limby/15" type="hinge" class="normal_joint" range="0 60" pos="-0.04 0.0 0.04" axis="0.0 1.0 0.0"/>
+          <geom name="limb/15" type="capsule" fromto="0.0 0.0 0.0 0.32 0.0 -0.32" size="0.05" density="500"/>
+          <site name="limb/mid/15" class="mirror_growth_site" pos="0.18 0.0 -0.18"/>
+          <site name="limb/btm/15" class="mirror_growth_site" pos="0.32 0.0 -0.32"/>
+          <site name="limb/btm_pos/15" class="btm_pos_site" pos="0.35 0.0 -0.35"/>
+          <site name="limb/touch/15" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.32 0.0 -0.32" type="capsule"/>
+        </body>
+        <body name="limb/17" pos="-0.13 -0.18 0.0">
+          <joint name="limbx/17" type="hinge" class="normal_joint" range="-60 60" pos="-0.05 0.0 0.0" axis="0.0 0.0 1.0"/>
+          <joint name="limby/17" type="hinge" class="normal_joint" range="-45 45" pos="-0.05 0.0 0.0" axis="0.0 1.0 0.0"/>
+          <geom name="limb/17" type="capsule" fromto="0.0 0.0 0.0 0.45 0.0 0.0" size="0.05" density="500"/>
+          <site name="limb/mid/17" class="mirror_growth_site" pos="0.25 0.0 0.0"/>
+          <site name="limb/btm/17" class="mirror_growth_site" pos="0.45 0.0 0.0"/>
+          <site name="limb/btm_pos/17" class="btm_pos_site" pos="0.5 0.0 0.0"/>
+          <site name="limb/touch/17" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.45 0.0 0.0" type="capsule"/>
+          <body name="limb/19" pos="0.45 0.0 -0.05">
+            <joint name="limby/19" type="hinge" class="normal_joint" range="-60 60" pos="0.0 0.0 0.05" axis="0.0 1.0 0.0"/>
+            <geom name="limb/19" type="capsule" fromto="0.0 0.0 0.0 0.0 0.0 -0.35" size="0.05" density="500"/>
+            <site name="limb/mid/19" class="mirror_growth_site" pos="0.0 0.0 -0.2"/>
+            <site name="limb/btm/19" class="mirror_growth_site" pos="0.0 0.0 -0.35"/>
+            <site name="limb/btm_pos/19" class="btm_pos_site" pos="0.0 0.0 -0.4"/>
+            <site name="limb/touch/19" class="touch_site" size="0.06" fromto="0.0 0.0 0.0 0.0 0.0 -0.35" type="capsule"/>
+          </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+  <actuator>
+    <motor joint="limby/2" gear="250" name="limby/2"/>
+    <motor joint="limby/14" gear="200" name="limby/14"/>
+    <motor joint="limbx/16" gear="250" name="limbx/16"/>
+    <motor joint="limby/16" gear="300" name="limby/16"/>
+    <motor joint="limby/18" gear="250" name="limby/18"/>
+    <motor joint="limby/3" gear="250" name="limby/3"/>
+    <motor joint="limby/15" gear="200" name="limby/15"/>
+    <motor joint="limbx/17" gear="250" name="limbx/17"/>
+    <motor joint="limby/17" gear="300" name="limby/17"/>
+    <motor joint="limby/19" gear="250" name="limby/19"/>
+  </actuator>
+  <sensor>
+    <accelerometer name="torso_accel" site="root"/>
+    <gyro name="torso_gyro" site="root"/>
+    <velocimeter name="torso_vel" site="root"/>
+    <subtreeangmom name="unimal_am" body="torso/0"/>
+    <touch name="torso/0" site="torso/touch/0"/>
+    <touch name="limb/2" site="limb/touch/2"/>
+    <touch name="limb/14" site="limb/touch/14"/>
+    <touch name="limb/16" site="limb/touch/16"/>
+    <touch name="limb/18" site="limb/touch/18"/>
+    <touch name="limb/3" site="limb/touch/3"/>
+    <touch name="limb/15" site="limb/touch/15"/>
+    <touch name="limb/17" site="limb/touch/17"/>
+    <touch name="limb/19" site="limb/touch/19"/>
+  </sensor>
+  <!-- height-field assets (none) -->
+  <asset/>
+  <!-- self-contacts excluded: limbs touching at rest -->
+  <contact/>
+  <asset>
+    <material name="grid" texture="grid" texrepeat="1 1" texuniform="true" reflectance="0"/>
+    <material name="self" rgba=".7 .5 .3 1"/>
+  </asset>
+  <asset>
+    <texture name="grid" type="2d" builtin="checker" rgb1=".1 .2 .3" rgb2=".2 .3 .4" width="300" height="300" mark="edge" markrgb=".2 .3 .4"/>
+    <texture name="skybox" type="skybox" builtin="gradient" rgb1=".4 .6 .8" rgb2="0 0 0" width="64" height="64"/>
+  </asset>
+  <visual>
+    <headlight ambient=".4 .4 .4" diffuse=".8 .8 .8" specular="0.1 0.1 0.1"/>
+    <map znear=".01"/>
+    <quality shadowsize="2048"/>
+  </visual>
+</mujoco>
