@@ -1,0 +1,234 @@
+"""Env throughput: K robots in one padded template vs native MJX on the largest robot alone.
+
+Both run the same program: a jitted ``lax.scan`` of ``--steps`` control steps (frame skip 4,
+random actions drawn on device) over N envs, so steps/s = N * steps / wall time of one call
+(median of ``--repeats`` calls after a warm-up). Compile time is the time of
+``jit(...).lower(...).compile()``.
+
+    python experiments/bench_env.py --robots DIR --envs 4096 16384 [--variants default iter4 ...]
+
+Variants (levers of the design note), each a row of the table:
+    native       the largest robot's own model (the baseline)
+    default      the padded template, MuJoCo's solver defaults (100 iterations, 50 line search)
+    iterN        the padded template with N solver iterations (and N line-search iterations)
+    nativeiterN  the baseline with the same solver setting
+    bucketsG     G templates (robots split by the number of torso children, as equal as it
+                 gets), each stepped by its own compiled program on its share of the envs
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from mmjax import physics  # noqa: E402
+from mmjax.template import build_template  # noqa: E402
+from unimals.robot import load_robot_dir, native_mjcf  # noqa: E402
+
+FRAME_SKIP = 4
+
+
+def _rollout(step_fn, nu: int, num_envs: int, steps: int):
+    def run(data, key):
+        def body(carry, _):
+            d, k = carry
+            k, sub = jax.random.split(k)
+            ctrl = jax.random.uniform(sub, (num_envs, nu), minval=-1.0, maxval=1.0)
+            return (step_fn(d, ctrl), k), None
+
+        (data, key), _ = jax.lax.scan(body, (data, key), None, length=steps)
+        return data
+
+    return jax.jit(run)
+
+
+def _time(fn, data, repeats: int):
+    t0 = time.perf_counter()
+    compiled = fn.lower(data, jax.random.PRNGKey(0)).compile()
+    compile_s = time.perf_counter() - t0
+    out = compiled(data, jax.random.PRNGKey(1))
+    jax.block_until_ready(out)
+    times = []
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        out = compiled(out, jax.random.PRNGKey(2 + r))
+        jax.block_until_ready(out)
+        times.append(time.perf_counter() - t0)
+    bad = int(jnp.sum(~jnp.isfinite(out.qpos).all(axis=-1)))
+    return compile_s, statistics.median(times), bad
+
+
+def _with_solver(m: mujoco.MjModel, iterations: int | None) -> mujoco.MjModel:
+    if iterations is not None:
+        m.opt.iterations = iterations
+        m.opt.ls_iterations = iterations
+    return m
+
+
+def bench_native(robot, num_envs, steps, repeats, iterations=None):
+    m = _with_solver(mujoco.MjModel.from_xml_string(native_mjcf(robot, ground_z=1.0)), iterations)
+    mx = mjx.put_model(m)
+    d0 = mjx.make_data(m)
+    data = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_envs,) + x.shape), d0)
+    data = data.replace(qpos=jnp.broadcast_to(jnp.asarray(m.qpos0), data.qpos.shape))
+
+    def step_fn(d, ctrl):
+        def one(d, u):
+            d = d.replace(ctrl=u)
+            return jax.lax.fori_loop(0, FRAME_SKIP, lambda _, x: mjx.step(mx, x), d)
+
+        return jax.vmap(one)(d, ctrl)
+
+    return _time(_rollout(step_fn, m.nu, num_envs, steps), data, repeats)
+
+
+def bench_template(template, num_envs, steps, repeats, iterations=None):
+    if iterations is not None:
+        template = _retemplate_solver(template, iterations)
+    K = template.num_robots
+    idx = jnp.arange(num_envs) % K
+    data = physics.batch_data(template, num_envs)
+    maps = template.maps
+    data = physics.reset(template.model, jnp.asarray(maps.qpos_mask), jnp.asarray(maps.qvel_mask), data, idx,
+                         jax.random.PRNGKey(0))
+    stacked = template.model
+    step_fn = lambda d, u: physics.step(stacked, idx, d, u, FRAME_SKIP)  # noqa: E731
+    return _time(_rollout(step_fn, template.mj_model.nu, num_envs, steps), data, repeats)
+
+
+def _retemplate_solver(template, iterations):
+    # opt.iterations is static in MJX: rebuild the stacked model with the new option.
+    opt = template.model.opt.replace(iterations=iterations, ls_iterations=iterations)
+    model = template.model.replace(opt=opt)
+    return type(template)(**{**template.__dict__, "model": model})
+
+
+def bench_buckets(robots, groups, num_envs, steps, repeats):
+    """G templates stepped one after the other inside one jitted step; envs split by robots."""
+    templates = [build_template([robots[i] for i in g]) for g in groups]
+    shares = [max(1, round(num_envs * len(g) / len(robots))) for g in groups]
+    parts = []
+    for t, n in zip(templates, shares):
+        idx = jnp.arange(n) % t.num_robots
+        d = physics.batch_data(t, n)
+        d = physics.reset(t.model, jnp.asarray(t.maps.qpos_mask), jnp.asarray(t.maps.qvel_mask), d, idx,
+                          jax.random.PRNGKey(0))
+        parts.append((t, idx, d))
+
+    nus = [t.mj_model.nu for t in templates]
+
+    def run(datas, key):
+        def body(carry, _):
+            ds, k = carry
+            out = []
+            for (t, idx, _), d, nu in zip(parts, ds, nus):
+                k, sub = jax.random.split(k)
+                ctrl = jax.random.uniform(sub, (idx.shape[0], nu), minval=-1.0, maxval=1.0)
+                out.append(physics.step(t.model, idx, d, ctrl, FRAME_SKIP))
+            return (tuple(out), k), None
+
+        (ds, key), _ = jax.lax.scan(body, (datas, key), None, length=steps)
+        return ds
+
+    fn = jax.jit(run)
+    datas = tuple(p[2] for p in parts)
+    t0 = time.perf_counter()
+    compiled = fn.lower(datas, jax.random.PRNGKey(0)).compile()
+    compile_s = time.perf_counter() - t0
+    out = compiled(datas, jax.random.PRNGKey(1))
+    jax.block_until_ready(out)
+    times = []
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        out = compiled(out, jax.random.PRNGKey(2 + r))
+        jax.block_until_ready(out)
+        times.append(time.perf_counter() - t0)
+    bad = sum(int(jnp.sum(~jnp.isfinite(d.qpos).all(axis=-1))) for d in out)
+    sizes = [f"{t.layout.num_slots}b/{t.mj_model.npair}p" for t in templates]
+    return compile_s, statistics.median(times), bad, sum(shares), sizes
+
+
+def torso_child_buckets(robots, g: int):
+    """Robots grouped by the torso's number of children; neighbouring counts merged until g."""
+    counts = {}
+    for i, r in enumerate(robots):
+        counts.setdefault(len(r.children(0)), []).append(i)
+    groups = [counts[c] for c in sorted(counts)]
+    while len(groups) > g:
+        j = min(range(len(groups) - 1), key=lambda i: len(groups[i]) + len(groups[i + 1]))
+        groups[j:j + 2] = [groups[j] + groups[j + 1]]
+    return groups
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    default_dir = Path(__file__).resolve().parents[1] / "unimals" / "data" / "train"
+    p.add_argument("--robots", default=str(default_dir))
+    p.add_argument("--limit", type=int, default=None)
+    p.add_argument("--envs", type=int, nargs="+", default=[4096, 16384])
+    p.add_argument("--steps", type=int, default=50, help="control steps per timed call")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--variants", nargs="+", default=["native", "default"])
+    p.add_argument("--json", default=None, help="also write the rows to this file")
+    args = p.parse_args()
+
+    robots = load_robot_dir(args.robots, limit=args.limit)
+    largest = max(robots, key=lambda r: (len(r.limbs), r.dof, r.name))
+    t0 = time.perf_counter()
+    template = build_template(robots)
+    build_s = time.perf_counter() - t0
+    s = template.summary()
+    print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}, "
+          f"mujoco {mujoco.__version__}, {platform.node()}, {datetime.date.today()}")
+    print(f"robots: {len(robots)} from {args.robots}; largest {largest.name} ({len(largest.limbs)} bodies, "
+          f"{largest.dof} dof); template {s['template_bodies']} bodies, {s['template_dofs']} dofs, "
+          f"{s['contact_pairs']} pairs; template build {build_s:.1f} s")
+    rows = []
+    for n in args.envs:
+        for v in args.variants:
+            sizes = ""
+            if v == "native":
+                c, t, bad = bench_native(largest, n, args.steps, args.repeats)
+            elif v.startswith("nativeiter"):
+                c, t, bad = bench_native(largest, n, args.steps, args.repeats, int(v[10:]))
+            elif v == "default":
+                c, t, bad = bench_template(template, n, args.steps, args.repeats)
+            elif v.startswith("iter"):
+                c, t, bad = bench_template(template, n, args.steps, args.repeats, int(v[4:]))
+            elif v.startswith("buckets"):
+                groups = torso_child_buckets(robots, int(v[7:]))
+                c, t, bad, n_eff, sizes = bench_buckets(robots, groups, n, args.steps, args.repeats)
+                sizes = " ".join(sizes)
+            else:
+                raise SystemExit(f"unknown variant {v!r}")
+            sps = n * args.steps / t
+            rows.append(dict(variant=v, envs=n, steps_per_s=sps, compile_s=c, call_s=t, nonfinite=bad, note=sizes))
+            print(f"  {v:>12} N={n:>6}: {sps:12,.0f} env steps/s  compile {c:6.1f} s  call {t:6.2f} s  "
+                  f"non-finite envs {bad} {sizes}", flush=True)
+    print("\n| variant | envs | env steps/s | vs native | compile s | notes |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for r in rows:
+        base = next((b for b in rows if b["variant"] == "native" and b["envs"] == r["envs"]), None)
+        ratio = f"{r['steps_per_s'] / base['steps_per_s']:.2f}" if base else "-"
+        print(f"| {r['variant']} | {r['envs']} | {r['steps_per_s']:,.0f} | {ratio} | {r['compile_s']:.1f} | {r['note']} |")
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=2))
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+    main()

@@ -1,0 +1,486 @@
+"""Equivalence of the padded template with native MuJoCo, robot by robot.
+
+For every robot, random valid states (hinge angles inside their ranges, random velocities and
+controls, the torso at heights that do and do not touch the floor, slightly tilted) are set both
+in native MuJoCo (C, the robot's own MJCF plus the same floor) and in the robot's row of the
+template (MJX), then compared:
+
+* (a) ``qacc`` after forward dynamics, and
+* (b) ``qpos`` and ``qvel`` after one control step (``frame_skip`` physics steps),
+
+as relative errors ``||template - native|| / max(||native||, 1)`` under float64; both must be
+<= ``tol`` (1e-6), and ghost accelerations must be 0.
+
+Contacts are checked in two parts. MJX's collision functions follow other conventions than C's
+(a sphere-capsule contact's tangent frame; a 1e-6 regulariser in segment closest points), which
+alone make the *unpadded* MJX model differ from C by up to ~5e-2 in ``qacc`` on self-contact
+states. So (c) the active contacts must be the same geom pairs, with points, distances and
+normals within ``geometry_tol`` (1e-4 m), and then the C pipeline runs on MJX's contact geometry
+for (a) and (b): everything downstream of collision detection is compared exactly.
+
+Reported as figures, not pass criteria: ``qacc`` against C with its own collision conventions,
+the same errors in float32, and the divergence of a 50-control-step rollout from the rest pose
+under the same random actions, against plain C (contact events make long rollouts chaotic).
+
+Command line: ``python -m mmjax.template check ROBOT_DIR [--limit N] [--json]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from typing import Sequence
+
+import numpy as np
+
+TOL = 1e-6
+GEOMETRY_TOL = 1e-4  # MJX regularises segment closest points by 1e-6 (measured ~1e-6 m)
+
+
+@dataclasses.dataclass
+class RobotResult:
+    name: str
+    bodies: int
+    dof: int
+    qacc_err: float
+    qpos_err: float
+    qvel_err: float
+    ghost_qacc: float
+    same_contacts: bool  # template and C found the same active contacts (geom pairs, counts)
+    geometry_err: float  # largest contact point / distance / normal difference, m
+    contact_fraction: float
+    qacc_err_plain_c: float  # against C with its own collision conventions (a figure)
+    qacc_err_f32: float = float("nan")
+    qpos_err_f32: float = float("nan")
+    rollout_qpos_div: float = float("nan")
+    passed: bool = False
+
+
+def _rel(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise ||a - b|| / max(||b||, 1)."""
+    return np.linalg.norm(a - b, axis=-1) / np.maximum(np.linalg.norm(b, axis=-1), 1.0)
+
+
+def _random_quat(rng: np.random.Generator, max_tilt: float) -> np.ndarray:
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    angle = rng.uniform(0, max_tilt)
+    return np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis])
+
+
+def sample_states(native, robot, n: int, rng: np.random.Generator, ground_z: float):
+    """(qpos, qvel, ctrl) of n random valid native states; half of them low enough to touch."""
+    import mujoco
+
+    nq, nv, nu = native.nq, native.nv, native.nu
+    qpos = np.zeros((n, nq))
+    qvel = rng.uniform(-1.0, 1.0, (n, nv))
+    ctrl = rng.uniform(-1.2, 1.2, (n, nu))  # beyond +-1 checks the clamping too
+    lo, hi = native.jnt_range[1:, 0], native.jnt_range[1:, 1]
+    z0 = robot.torso_height + ground_z
+    for i in range(n):
+        qpos[i, 7:] = rng.uniform(lo, hi)
+        qpos[i, 0:2] = rng.uniform(-0.5, 0.5, 2)
+        # the lowest point sits 0.2 below the torso's rest height: dip into the floor or float.
+        dz = rng.uniform(-0.3, -0.1) if i % 2 == 0 else rng.uniform(0.1, 0.4)
+        qpos[i, 2] = z0 + dz
+        qpos[i, 3:7] = _random_quat(rng, 0.4)
+    del mujoco
+    return qpos, qvel, ctrl
+
+
+def _complete_forward(m, d) -> None:
+    """The rest of ``mj_forward`` after ``mj_fwdPosition`` and an edit of ``d.contact``."""
+    import mujoco
+
+    mujoco.mj_makeConstraint(m, d)
+    mujoco.mj_island(m, d)
+    mujoco.mj_projectConstraint(m, d)
+    mujoco.mj_fwdVelocity(m, d)
+    mujoco.mj_fwdActuation(m, d)
+    mujoco.mj_fwdAcceleration(m, d)
+    mujoco.mj_fwdConstraint(m, d)
+
+
+def inject_contacts(d, contacts, geom_map: dict) -> tuple[bool, float]:
+    """Replaces the geometry (distance, point, frame) of every C contact by that of the matching
+    active MJX contact (same geom pair, nearest point). Returns (contact sets equal, largest
+    geometry difference: |point|, |distance| and |normal| in one max).
+
+    Why: MJX's collision functions differ from C's in conventions, not in physics: a
+    sphere-capsule contact gets MJX's generic tangent frame where C aligns it with the capsule
+    (with a pyramidal friction cone that changes the friction pyramid), and segment closest
+    points carry a 1e-6 regulariser. Unpadded MJX then differs from C by up to ~5e-2 in ``qacc``
+    on self-contact states. With the geometry shared, everything else (mass matrix, bias,
+    passive and actuator forces, constraint assembly, solver, integrator) is compared exactly,
+    and the geometry itself is compared separately."""
+    dist, pos, frame, geom, active = contacts
+    idx = np.nonzero(active)[0]
+    used: set = set()
+    same, worst = True, 0.0
+    for j in range(d.ncon):
+        pair = {d.contact.geom1[j], d.contact.geom2[j]}
+        cand = [a for a in idx if a not in used and {geom_map[geom[a][0]], geom_map[geom[a][1]]} == pair]
+        if not cand:
+            same = False
+            continue
+        a = min(cand, key=lambda a: np.linalg.norm(pos[a] - d.contact.pos[j]))
+        used.add(a)
+        worst = max(
+            worst,
+            float(np.abs(pos[a] - d.contact.pos[j]).max()),
+            abs(float(dist[a] - d.contact.dist[j])),
+            float(np.abs(frame[a][:3] - d.contact.frame[j][:3]).max()),
+        )
+        d.contact.dist[j], d.contact.pos[j], d.contact.frame[j] = dist[a], pos[a], frame[a]
+    if len(used) != len(idx):
+        same = False
+    return same, worst
+
+
+def native_reference(native, qpos, qvel, ctrl, frame_skip: int, contacts=None, geom_map=None):
+    """Per state, in MuJoCo C: ``qacc`` after forward dynamics and (qpos, qvel) after
+    ``frame_skip`` Euler steps, plus contact counts. With ``contacts`` (MJX contact arrays per
+    state and substep, see :func:`inject_contacts`) the C pipeline runs on MJX's contact
+    geometry, and contact-set equality and the geometry difference are returned too."""
+    import mujoco
+
+    d = mujoco.MjData(native)
+    n = len(qpos)
+    out = dict(
+        qacc=np.zeros((n, native.nv)), qpos=np.zeros((n, native.nq)), qvel=np.zeros((n, native.nv)),
+        ncon=np.zeros(n, int), same_contacts=np.ones(n, bool), geometry=np.zeros(n),
+    )
+
+    def forward(i, sub):
+        mujoco.mj_fwdPosition(native, d)
+        if contacts is not None:
+            same, worst = inject_contacts(d, [c[i, sub] for c in contacts], geom_map)
+            out["same_contacts"][i] &= same
+            out["geometry"][i] = max(out["geometry"][i], worst)
+        _complete_forward(native, d)
+
+    for i in range(n):
+        mujoco.mj_resetData(native, d)
+        d.qpos[:], d.qvel[:], d.ctrl[:] = qpos[i], qvel[i], ctrl[i]
+        forward(i, 0)
+        out["qacc"][i] = d.qacc
+        out["ncon"][i] = d.ncon
+        mujoco.mj_resetData(native, d)
+        d.qpos[:], d.qvel[:], d.ctrl[:] = qpos[i], qvel[i], ctrl[i]
+        for sub in range(frame_skip):
+            mujoco.mj_checkPos(native, d)
+            mujoco.mj_checkVel(native, d)
+            forward(i, sub)
+            mujoco.mj_checkAcc(native, d)
+            mujoco.mj_Euler(native, d)
+        out["qpos"][i], out["qvel"][i] = d.qpos, d.qvel
+    return out
+
+
+def native_geom_map(template, k: int) -> dict:
+    """Template geom id -> native geom id of robot k (floor first in both)."""
+    slots = template.layout.tree.slot_of[k]
+    mapping = {0: 0}
+    for i, s in enumerate(slots):
+        mapping[int(template.maps.token_geom[k, i])] = i + 1
+    return mapping
+
+
+def native_ctrl_map(template, k: int, native) -> np.ndarray:
+    """Template motor index of each native motor of robot k."""
+    import mujoco
+
+    m = template.mj_model
+    slots = template.layout.tree.slot_of[k]
+    names = {limb.name: i for i, limb in enumerate(template.robots[k].limbs)}
+    out = np.zeros(native.nu, int)
+    for a in range(native.nu):
+        jid = native.actuator_trnid[a, 0]
+        jname = mujoco.mj_id2name(native, mujoco.mjtObj.mjOBJ_JOINT, jid)
+        body = mujoco.mj_id2name(native, mujoco.mjtObj.mjOBJ_BODY, native.jnt_bodyid[jid])
+        s = slots[names[body]]
+        out[a] = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"s{s}{jname[4]}")
+    return out
+
+
+def _template_programs(frame_skip: int):
+    import jax
+    from mujoco import mjx
+
+    def contacts(d):
+        c = d._impl.contact
+        return c.dist, c.pos, c.frame.reshape(c.frame.shape[:-2] + (9,)), c.geom, c.dist < c.includemargin
+
+    def fwd_and_step(m, d):
+        d = mjx.forward(m, d)
+        qacc = d.qacc
+
+        def substep(d, _):
+            d = mjx.step(m, d)  # the contacts it leaves are those of its start state
+            return d, contacts(d)
+
+        d, cons = jax.lax.scan(substep, d, None, length=frame_skip)
+        return qacc, d.qpos, d.qvel, cons
+
+    return jax.jit(jax.vmap(fwd_and_step))
+
+
+def _rollout_program(frame_skip: int):
+    import jax
+    from mujoco import mjx
+
+    def rollout(m, d, ctrls):
+        def control_step(d, u):
+            d = d.replace(ctrl=u)
+            d = jax.lax.fori_loop(0, frame_skip, lambda _, x: mjx.step(m, x), d)
+            return d, d.qpos
+
+        _, qpos = jax.lax.scan(control_step, d, ctrls)
+        return qpos
+
+    return jax.jit(jax.vmap(rollout))
+
+
+def check_template(
+    template,
+    *,
+    num_states: int = 20,
+    seed: int = 0,
+    frame_skip: int = 4,
+    tol: float = TOL,
+    geometry_tol: float = GEOMETRY_TOL,
+    float32: bool = True,
+    rollout_steps: int = 50,
+    progress: bool = False,
+) -> list[RobotResult]:
+    """Compares every robot of ``template`` with native MuJoCo (see the module docstring).
+    Needs float64 (``jax_enable_x64``); the float32 figures are computed on cast copies."""
+    import jax
+    import jax.numpy as jnp
+    import mujoco
+
+    from mmjax import physics
+    from unimals.robot import native_mjcf
+
+    if jnp.zeros(()).dtype != jnp.float64:
+        raise RuntimeError("check_template needs float64: set jax_enable_x64")
+    lay, maps = template.layout, template.maps
+    K, S = template.num_robots, num_states
+    rng = np.random.default_rng(seed)
+    m0 = template.mj_model
+
+    natives, samples, index = [], [], []
+    qpos_t, qvel_t, ctrl_t = np.zeros((K, S, m0.nq)), np.zeros((K, S, m0.nv)), np.zeros((K, S, m0.nu))
+    for k, robot in enumerate(template.robots):
+        native = mujoco.MjModel.from_xml_string(
+            native_mjcf(robot, ground_z=lay.ground_z, keep_exclusions=lay.keep_exclusions)
+        )
+        qpos, qvel, ctrl = sample_states(native, robot, S, rng, lay.ground_z)
+        qa, va = maps.native_qposadr[k, : native.nq], maps.native_dofadr[k, : native.nv]
+        cm = native_ctrl_map(template, k, native)
+        qpos_t[k][:, qa], qvel_t[k][:, va], ctrl_t[k][:, cm] = qpos, qvel, ctrl
+        natives.append(native)
+        samples.append((qpos, qvel, ctrl))
+        index.append((qa, va, cm))
+
+    program = _template_programs(frame_skip)
+    robot_idx = jnp.asarray(np.repeat(np.arange(K), S))
+
+    def run(dtype):
+        cast = lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x  # noqa: E731
+        models = jax.tree.map(cast, physics.robot_models(template.model, robot_idx))
+        data = jax.tree.map(cast, physics.batch_data(template, K * S)).replace(
+            qpos=jnp.asarray(qpos_t.reshape(K * S, -1), dtype),
+            qvel=jnp.asarray(qvel_t.reshape(K * S, -1), dtype),
+            ctrl=jnp.asarray(ctrl_t.reshape(K * S, -1), dtype),
+        )
+        qacc, qpos, qvel, cons = program(models, data)
+        split = lambda x: np.asarray(x).reshape((K, S) + x.shape[1:])  # noqa: E731
+        return split(qacc), split(qpos), split(qvel), [split(c) for c in cons]
+
+    qacc64, qpos64, qvel64, cons = run(jnp.float64)
+    if float32:
+        with jax.enable_x64(False):  # trace MJX with float32 constants too
+            qacc32, qpos32, _, _ = run(jnp.float32)
+
+    iterator = range(K)
+    if progress:
+        from tqdm import tqdm
+
+        iterator = tqdm(iterator, desc="native MuJoCo reference", file=sys.stderr)
+    results = []
+    for k in iterator:
+        native, (qpos, qvel, ctrl), (qa, va, _) = natives[k], samples[k], index[k]
+        ref = native_reference(native, qpos, qvel, ctrl, frame_skip, [c[k] for c in cons], native_geom_map(template, k))
+        plain = native_reference(native, qpos, qvel, ctrl, frame_skip)
+        ghost_v = np.setdiff1d(np.arange(m0.nv), va)
+        r = RobotResult(
+            name=template.robots[k].name,
+            bodies=len(template.robots[k].limbs),
+            dof=template.robots[k].dof,
+            qacc_err=float(_rel(qacc64[k][:, va], ref["qacc"]).max()),
+            qpos_err=float(_rel(qpos64[k][:, qa], ref["qpos"]).max()),
+            qvel_err=float(_rel(qvel64[k][:, va], ref["qvel"]).max()),
+            ghost_qacc=float(np.abs(qacc64[k][:, ghost_v]).max()) if len(ghost_v) else 0.0,
+            same_contacts=bool(ref["same_contacts"].all()),
+            geometry_err=float(ref["geometry"].max()),
+            contact_fraction=float(np.mean(ref["ncon"] > 0)),
+            qacc_err_plain_c=float(_rel(qacc64[k][:, va], plain["qacc"]).max()),
+        )
+        if float32:
+            r.qacc_err_f32 = float(_rel(qacc32[k][:, va], ref["qacc"]).max())
+            r.qpos_err_f32 = float(_rel(qpos32[k][:, qa], ref["qpos"]).max())
+        r.passed = bool(
+            r.qacc_err <= tol and r.qpos_err <= tol and r.qvel_err <= tol and r.ghost_qacc <= 1e-9
+            and r.same_contacts and r.geometry_err <= geometry_tol
+        )
+        results.append(r)
+    if rollout_steps:
+        div = _rollout_divergence(template, natives, index, rollout_steps, frame_skip, rng)
+        for r, x in zip(results, div):
+            r.rollout_qpos_div = float(x)
+    return results
+
+
+def _rollout_divergence(template, natives, index, steps, frame_skip, rng):
+    """Max |qpos| difference over a rollout of ``steps`` control steps from the first sampled
+    (floating) state with the same random actions, template (float64) vs native."""
+    import jax
+    import jax.numpy as jnp
+    import mujoco
+
+    from mmjax import physics
+
+    K = template.num_robots
+    m0 = template.mj_model
+    qpos0 = np.zeros((K, m0.nq))
+    ctrls_t = np.zeros((K, steps, m0.nu))
+    native_traj = []
+    for k in range(K):
+        native = natives[k]
+        qa, _, cm = index[k]
+        d = mujoco.MjData(native)
+        mujoco.mj_resetData(native, d)
+        # start from the rest pose at spawn height: the episode start of training
+        d.qpos[:] = native.qpos0
+        mujoco.mj_forward(native, d)
+        ctrl = rng.uniform(-1, 1, (steps, native.nu))
+        traj = np.zeros((steps, native.nq))
+        for t in range(steps):
+            d.ctrl[:] = ctrl[t]
+            for _ in range(frame_skip):
+                mujoco.mj_step(native, d)
+            traj[t] = d.qpos
+        native_traj.append(traj)
+        qpos0[k][qa] = native.qpos0
+        ctrls_t[k][:, cm] = ctrl
+    program = _rollout_program(frame_skip)
+    data = physics.batch_data(template, K).replace(qpos=jnp.asarray(qpos0))
+    traj_t = np.asarray(program(template.model, data, jnp.asarray(ctrls_t)))
+    out = np.zeros(K)
+    for k in range(K):
+        qa = index[k][0]
+        out[k] = np.abs(traj_t[k][:, qa] - native_traj[k]).max()
+    return out
+
+
+# ----------------------------------------------------------------------------- command line
+
+
+def _print_table(results: list[RobotResult], summary: dict, wall: float):
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="padded template (MJX) vs native MuJoCo (C); float64 pass criteria, the rest are figures")
+    cols = ("robot", "bodies", "dof", "qacc", "qpos", "qvel", "ghost qacc", "contacts", "geometry",
+            "touching", "qacc plain C", "qacc f32", "qpos f32", "rollout50 |dq|", "pass")
+    for col in cols:
+        table.add_column(col, justify="left" if col == "robot" else "right")
+    for r in results:
+        table.add_row(
+            r.name, str(r.bodies), str(r.dof), f"{r.qacc_err:.1e}", f"{r.qpos_err:.1e}", f"{r.qvel_err:.1e}",
+            f"{r.ghost_qacc:.0e}", "same" if r.same_contacts else "[red]differ[/red]", f"{r.geometry_err:.1e}",
+            f"{r.contact_fraction:.2f}", f"{r.qacc_err_plain_c:.1e}", f"{r.qacc_err_f32:.1e}", f"{r.qpos_err_f32:.1e}",
+            f"{r.rollout_qpos_div:.1e}", "yes" if r.passed else "[red]NO[/red]",
+        )
+    console = Console(width=220)
+    console.print(table)
+    n_pass = sum(r.passed for r in results)
+    console.print(
+        f"template: {summary['template_bodies']} bodies, {summary['template_dofs']} hinge dofs, "
+        f"{summary['contact_pairs']} contact pairs ({summary['floor_pairs']} floor + {summary['self_pairs']} self); "
+        f"robots mean {summary['robot_bodies_mean']:.2f} bodies, {summary['robot_dofs_mean']:.2f} dofs, "
+        f"{summary['robot_pairs_mean']:.1f} pairs"
+    )
+    worst = lambda f: max(getattr(r, f) for r in results)  # noqa: E731
+    console.print(
+        f"{n_pass}/{len(results)} robots pass (tol {TOL:g}, geometry {GEOMETRY_TOL:g} m); worst float64 qacc "
+        f"{worst('qacc_err'):.1e}, qpos {worst('qpos_err'):.1e}, qvel {worst('qvel_err'):.1e}, geometry "
+        f"{worst('geometry_err'):.1e}; figures: qacc vs plain C {worst('qacc_err_plain_c'):.1e}, float32 qacc "
+        f"{worst('qacc_err_f32'):.1e}, 50-step rollout |dqpos| {worst('rollout_qpos_div'):.1e}; wall time {wall:.1f} s"
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m mmjax.template", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("check", help="verify the padded template against native MuJoCo")
+    p.add_argument("robot_dir", help="folder with xml/NAME.xml (+ metadata/NAME.json)")
+    p.add_argument("--limit", type=int, default=None, help="only the first N robots (sorted by name)")
+    p.add_argument("--states", type=int, default=20, help="random states per robot (>= 20)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--frame-skip", type=int, default=4)
+    p.add_argument("--rollout-steps", type=int, default=50, help="control steps of the divergence figure (0: off)")
+    p.add_argument("--no-float32", action="store_true", help="skip the float32 figures")
+    p.add_argument("--drop-exclusions", action="store_true", help="the reference's contact rule")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.add_argument("--max-limbs", type=int, default=12, help="tokens per robot, torso included")
+    info = sub.add_parser("info", help="print the template's padding report")
+    info.add_argument("robot_dir")
+    info.add_argument("--limit", type=int, default=None)
+    info.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from mmjax.template import TemplateError, build_template
+    from unimals.robot import RobotError, load_robot_dir
+
+    t0 = time.time()
+    try:
+        robots = load_robot_dir(args.robot_dir, limit=args.limit, max_limbs=getattr(args, "max_limbs", 12))
+        template = build_template(
+            robots, keep_exclusions=not getattr(args, "drop_exclusions", False), progress=not args.json
+        )
+    except (RobotError, TemplateError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    summary = template.summary()
+    if args.command == "info":
+        print(json.dumps(summary, indent=2) if args.json else "\n".join(f"{k}: {v}" for k, v in summary.items()))
+        return 0
+    if args.states < 1:
+        print("error: --states must be positive", file=sys.stderr)
+        return 2
+    results = check_template(
+        template,
+        num_states=args.states,
+        seed=args.seed,
+        frame_skip=args.frame_skip,
+        float32=not args.no_float32,
+        rollout_steps=args.rollout_steps,
+        progress=not args.json,
+    )
+    wall = time.time() - t0
+    ok = all(r.passed for r in results)
+    if args.json:
+        print(json.dumps({**summary, "tolerance": TOL, "wall_time_s": wall, "passed": ok,
+                          "results": [dataclasses.asdict(r) for r in results]}, indent=2))
+    else:
+        _print_table(results, summary, wall)
+    return 0 if ok else 1
