@@ -14,8 +14,9 @@ as relative errors ``||template - native|| / max(||native||, 1)`` under float64;
 Contacts are checked in two parts. MJX's collision functions follow other conventions than C's
 (a sphere-capsule contact's tangent frame; a 1e-6 regulariser in segment closest points), which
 alone make the *unpadded* MJX model differ from C by up to ~5e-2 in ``qacc`` on self-contact
-states. So (c) the active contacts must be the same geom pairs, with points, distances and
-normals within ``geometry_tol`` (1e-4 m), and then the C pipeline runs on MJX's contact geometry
+states. So (c) the active contacts must be the same geom pairs (a contact only one side has is allowed at
+the activation threshold, |distance| <= ``geometry_tol``), with distances within
+``geometry_tol`` (1e-4 m; normals and points are figures, see :func:`inject_contacts`), and then the C pipeline runs on MJX's contact geometry
 for (a) and (b): everything downstream of collision detection is compared exactly.
 
 Reported as figures, not pass criteria: ``qacc`` against C with its own collision conventions,
@@ -32,6 +33,7 @@ import dataclasses
 import json
 import sys
 import time
+import warnings
 from typing import Sequence
 
 import numpy as np
@@ -49,8 +51,11 @@ class RobotResult:
     qpos_err: float
     qvel_err: float
     ghost_qacc: float
-    same_contacts: bool  # template and C found the same active contacts (geom pairs, counts)
-    geometry_err: float  # largest contact point / distance / normal difference, m
+    same_contacts: bool  # same active contacts (geom pairs, counts), up to threshold ones
+    threshold_contacts: int  # states with a contact at the activation threshold on one side only
+    dist_err: float  # largest contact distance difference, m
+    normal_err: float  # largest contact normal difference (a figure)
+    point_err: float  # largest contact point difference, m (a figure)
     contact_fraction: float
     qacc_err_plain_c: float  # against C with its own collision conventions (a figure)
     qacc_err_f32: float = float("nan")
@@ -105,10 +110,13 @@ def _complete_forward(m, d) -> None:
     mujoco.mj_fwdConstraint(m, d)
 
 
-def inject_contacts(d, contacts, geom_map: dict) -> tuple[bool, float]:
+def inject_contacts(d, contacts, geom_map: dict) -> tuple[float, np.ndarray]:
     """Replaces the geometry (distance, point, frame) of every C contact by that of the matching
-    active MJX contact (same geom pair, nearest point). Returns (contact sets equal, largest
-    geometry difference: |point|, |distance| and |normal| in one max).
+    active MJX contact (same geom pair, nearest point). Returns (the largest |distance| of a
+    contact that only one side has, or -1 if the sets are equal; largest differences of
+    [distance, normal, point] between matched contacts). A contact that only one side has is
+    acceptable only at the activation threshold (|distance| within the geometry tolerance),
+    where the libraries' regularisers decide; its force is then ~0, which (a) and (b) verify.
 
     Why: MJX's collision functions differ from C's in conventions, not in physics: a
     sphere-capsule contact gets MJX's generic tangent frame where C aligns it with the capsule
@@ -116,29 +124,33 @@ def inject_contacts(d, contacts, geom_map: dict) -> tuple[bool, float]:
     points carry a 1e-6 regulariser. Unpadded MJX then differs from C by up to ~5e-2 in ``qacc``
     on self-contact states. With the geometry shared, everything else (mass matrix, bias,
     passive and actuator forces, constraint assembly, solver, integrator) is compared exactly,
-    and the geometry itself is compared separately."""
+    and the geometry itself is compared separately: the distance is the criterion; the normal
+    (ill-conditioned when two capsule axes nearly cross, where the regulariser moves it by
+    ~1e-6 / axis distance) and the point (not unique for parallel capsules) are figures."""
     dist, pos, frame, geom, active = contacts
     idx = np.nonzero(active)[0]
     used: set = set()
-    same, worst = True, 0.0
+    unmatched, worst = -1.0, np.zeros(3)
     for j in range(d.ncon):
         pair = {d.contact.geom1[j], d.contact.geom2[j]}
         cand = [a for a in idx if a not in used and {geom_map[geom[a][0]], geom_map[geom[a][1]]} == pair]
         if not cand:
-            same = False
+            unmatched = max(unmatched, abs(float(d.contact.dist[j])))
             continue
         a = min(cand, key=lambda a: np.linalg.norm(pos[a] - d.contact.pos[j]))
         used.add(a)
-        worst = max(
-            worst,
-            float(np.abs(pos[a] - d.contact.pos[j]).max()),
-            abs(float(dist[a] - d.contact.dist[j])),
-            float(np.abs(frame[a][:3] - d.contact.frame[j][:3]).max()),
-        )
-        d.contact.dist[j], d.contact.pos[j], d.contact.frame[j] = dist[a], pos[a], frame[a]
-    if len(used) != len(idx):
-        same = False
-    return same, worst
+        f = frame[a].copy()
+        if geom_map[geom[a][0]] != d.contact.geom1[j]:
+            # the template lists the pair the other way round: the normal points from geom1 to
+            # geom2, so flip it (and the second tangent, keeping the frame right-handed)
+            f[0:3], f[6:9] = -f[0:3], -f[6:9]
+        diff = [abs(float(dist[a] - d.contact.dist[j])), float(np.abs(f[:3] - d.contact.frame[j][:3]).max()),
+                float(np.abs(pos[a] - d.contact.pos[j]).max())]
+        worst = np.maximum(worst, diff)
+        d.contact.dist[j], d.contact.pos[j], d.contact.frame[j] = dist[a], pos[a], f
+    for a in set(idx.tolist()) - used:
+        unmatched = max(unmatched, abs(float(dist[a])))
+    return unmatched, worst
 
 
 def native_reference(native, qpos, qvel, ctrl, frame_skip: int, contacts=None, geom_map=None):
@@ -152,15 +164,15 @@ def native_reference(native, qpos, qvel, ctrl, frame_skip: int, contacts=None, g
     n = len(qpos)
     out = dict(
         qacc=np.zeros((n, native.nv)), qpos=np.zeros((n, native.nq)), qvel=np.zeros((n, native.nv)),
-        ncon=np.zeros(n, int), same_contacts=np.ones(n, bool), geometry=np.zeros(n),
+        ncon=np.zeros(n, int), unmatched=np.full(n, -1.0), geometry=np.zeros((n, 3)),
     )
 
     def forward(i, sub):
         mujoco.mj_fwdPosition(native, d)
         if contacts is not None:
-            same, worst = inject_contacts(d, [c[i, sub] for c in contacts], geom_map)
-            out["same_contacts"][i] &= same
-            out["geometry"][i] = max(out["geometry"][i], worst)
+            unmatched, worst = inject_contacts(d, [c[i, sub] for c in contacts], geom_map)
+            out["unmatched"][i] = max(out["unmatched"][i], unmatched)
+            out["geometry"][i] = np.maximum(out["geometry"][i], worst)
         _complete_forward(native, d)
 
     for i in range(n):
@@ -304,7 +316,8 @@ def check_template(
 
     qacc64, qpos64, qvel64, cons = run(jnp.float64)
     if float32:
-        with jax.enable_x64(False):  # trace MJX with float32 constants too
+        with jax.enable_x64(False), warnings.catch_warnings():  # MJX's float32 constants too
+            warnings.simplefilter("ignore", UserWarning)  # int64 index fields become int32
             qacc32, qpos32, _, _ = run(jnp.float32)
 
     iterator = range(K)
@@ -326,8 +339,11 @@ def check_template(
             qpos_err=float(_rel(qpos64[k][:, qa], ref["qpos"]).max()),
             qvel_err=float(_rel(qvel64[k][:, va], ref["qvel"]).max()),
             ghost_qacc=float(np.abs(qacc64[k][:, ghost_v]).max()) if len(ghost_v) else 0.0,
-            same_contacts=bool(ref["same_contacts"].all()),
-            geometry_err=float(ref["geometry"].max()),
+            same_contacts=bool((ref["unmatched"] <= geometry_tol).all()),
+            threshold_contacts=int((ref["unmatched"] >= 0).sum()),
+            dist_err=float(ref["geometry"][:, 0].max()),
+            normal_err=float(ref["geometry"][:, 1].max()),
+            point_err=float(ref["geometry"][:, 2].max()),
             contact_fraction=float(np.mean(ref["ncon"] > 0)),
             qacc_err_plain_c=float(_rel(qacc64[k][:, va], plain["qacc"]).max()),
         )
@@ -336,7 +352,7 @@ def check_template(
             r.qpos_err_f32 = float(_rel(qpos32[k][:, qa], ref["qpos"]).max())
         r.passed = bool(
             r.qacc_err <= tol and r.qpos_err <= tol and r.qvel_err <= tol and r.ghost_qacc <= 1e-9
-            and r.same_contacts and r.geometry_err <= geometry_tol
+            and r.same_contacts and r.dist_err <= geometry_tol
         )
         results.append(r)
     if rollout_steps:
@@ -396,15 +412,15 @@ def _print_table(results: list[RobotResult], summary: dict, wall: float):
     from rich.table import Table
 
     table = Table(title="padded template (MJX) vs native MuJoCo (C); float64 pass criteria, the rest are figures")
-    cols = ("robot", "bodies", "dof", "qacc", "qpos", "qvel", "ghost qacc", "contacts", "geometry",
-            "touching", "qacc plain C", "qacc f32", "qpos f32", "rollout50 |dq|", "pass")
+    cols = ("robot", "bodies", "dof", "qacc", "qpos", "qvel", "ghost qacc", "contacts", "dist",
+            "normal", "point", "touching", "qacc plain C", "qacc f32", "qpos f32", "rollout50 |dq|", "pass")
     for col in cols:
         table.add_column(col, justify="left" if col == "robot" else "right")
     for r in results:
         table.add_row(
             r.name, str(r.bodies), str(r.dof), f"{r.qacc_err:.1e}", f"{r.qpos_err:.1e}", f"{r.qvel_err:.1e}",
-            f"{r.ghost_qacc:.0e}", "same" if r.same_contacts else "[red]differ[/red]", f"{r.geometry_err:.1e}",
-            f"{r.contact_fraction:.2f}", f"{r.qacc_err_plain_c:.1e}", f"{r.qacc_err_f32:.1e}", f"{r.qpos_err_f32:.1e}",
+            f"{r.ghost_qacc:.0e}", ("same" if not r.threshold_contacts else f"same~{r.threshold_contacts}") if r.same_contacts else "[red]differ[/red]", f"{r.dist_err:.1e}",
+            f"{r.normal_err:.1e}", f"{r.point_err:.1e}", f"{r.contact_fraction:.2f}", f"{r.qacc_err_plain_c:.1e}", f"{r.qacc_err_f32:.1e}", f"{r.qpos_err_f32:.1e}",
             f"{r.rollout_qpos_div:.1e}", "yes" if r.passed else "[red]NO[/red]",
         )
     console = Console(width=220)
@@ -418,9 +434,9 @@ def _print_table(results: list[RobotResult], summary: dict, wall: float):
     )
     worst = lambda f: max(getattr(r, f) for r in results)  # noqa: E731
     console.print(
-        f"{n_pass}/{len(results)} robots pass (tol {TOL:g}, geometry {GEOMETRY_TOL:g} m); worst float64 qacc "
-        f"{worst('qacc_err'):.1e}, qpos {worst('qpos_err'):.1e}, qvel {worst('qvel_err'):.1e}, geometry "
-        f"{worst('geometry_err'):.1e}; figures: qacc vs plain C {worst('qacc_err_plain_c'):.1e}, float32 qacc "
+        f"{n_pass}/{len(results)} robots pass (tol {TOL:g}, contact distance {GEOMETRY_TOL:g} m); worst float64 qacc "
+        f"{worst('qacc_err'):.1e}, qpos {worst('qpos_err'):.1e}, qvel {worst('qvel_err'):.1e}, contact distance "
+        f"{worst('dist_err'):.1e} m; figures: contact normal {worst('normal_err'):.1e}, qacc vs plain C {worst('qacc_err_plain_c'):.1e}, float32 qacc "
         f"{worst('qacc_err_f32'):.1e}, 50-step rollout |dqpos| {worst('rollout_qpos_div'):.1e}; wall time {wall:.1f} s"
     )
 

@@ -24,7 +24,7 @@ Ghosts (slots or hinges that robot k does not have) do exactly nothing:
     * ghost hinges have a zero axis, so their Jacobian columns and mass-matrix coupling vanish
       and their acceleration is exactly 0 (no gear, no spring, no damping); armature 1 keeps the
       mass matrix invertible;
-    * ghost geoms are in no active contact pair.
+    * ghost geoms are in no active contact pair, and sit 100 m above their body.
     MuJoCo's ``mj_setConst`` then recomputes the derived constants (invweights, subtree masses)
     of the neutralised model, and the solver's tolerance scale (``stat.meaninertia``) is set so
     that ``meaninertia * nv`` equals the robot's own, as if the ghosts were not there.
@@ -55,6 +55,7 @@ from unimals.robot import MAX_LIMBS, Robot
 
 PAIR_OFF_MARGIN = -1.0e3  # a pair whose distance can never fall below this never activates
 GHOST_MASS = 1e-3  # compile-time only; zeroed afterwards
+GHOST_GEOM_HEIGHT = 100.0  # m above its body
 LETTERS = ("x", "y")
 
 
@@ -225,7 +226,8 @@ def template_mjcf(layout: TemplateLayout, robot: Robot | None, slots: Sequence[i
             pos = np.array([0.0, 0.0, layout.ground_z + 1.0]) if s == 0 else np.zeros(3)
             quat = np.array([1.0, 0.0, 0.0, 0.0])
             inertial = f'<inertial pos="0 0 0" mass="{GHOST_MASS}" diaginertia="1e-6 1e-6 1e-6"/>'
-            gsize, gpos, gquat = (0.01, 0.01, 0.0), (0, 0, 0), (1, 0, 0, 0)
+            # far above everything, so distance-based contact culling never picks a ghost
+            gsize, gpos, gquat = (0.01, 0.01, 0.0), (0.0, 0.0, GHOST_GEOM_HEIGHT), (1, 0, 0, 0)
         lines.append(f'{pad}<body name="s{s}" pos="{_f(pos)}" quat="{_f(quat)}">')
         lines.append(f"{pad}  {inertial}")
         if s == 0:

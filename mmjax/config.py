@@ -1,0 +1,216 @@
+"""Frozen configuration dataclasses for the MetaMorph model, PPO and robot balancing.
+
+Defaults follow the reference implementation's hyperparameters (`metamorph_reference.md` §6.1,
+§7, §8) with its plain bugs fixed; every fix is a boolean in `FidelityConfig`. Presets:
+
+* `default()`   reference hyperparameters, all fixes on, N envs x T steps with the reference's
+                81 920 samples per iteration;
+* `reference()` the reference exactly as far as this part goes: all fixes off, 32 envs x 2560;
+* `paper()`     the paper's table where it differs from the code (1 head, Transformer dropout
+                0.1, entropy 0.01), fixes on;
+* `smoke()`     a tiny model and batch that trains in seconds on a 2-core CPU.
+
+Environment/task configuration lives elsewhere; `model_for_task` only picks the per-task model
+heads (heightmap encoder and decoder widths, §8.2 table).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Actor and critic Transformers (reference §8). Both networks share this config."""
+
+    d_model: int = 128  # MODEL.LIMB_EMBED_SIZE
+    num_layers: int = 5  # TRANSFORMER.NLAYERS
+    num_heads: int = 2  # TRANSFORMER.NHEAD (the paper says 1)
+    ffn_dim: int = 1024  # TRANSFORMER.DIM_FEEDFORWARD
+    embed_dropout: float = 0.1  # hard-coded dropout after the position embedding
+    encoder_dropout: float = 0.0  # TRANSFORMER.DROPOUT: attention, FFN and residual dropouts
+    pos_embedding: str = "learnt"  # "learnt" (N(0,1) table) | "abs" (sinusoidal) | "none"
+    # Exteroceptive fusion: "none" (FT) or "late" (heightmap MLP output concatenated per token).
+    ext_mix: str = "none"
+    ext_hidden_dims: tuple[int, ...] = (64, 64)  # heightmap MLP, ReLU after every layer
+    decoder_dims: tuple[int, ...] = ()  # hidden widths of the per-token decoder
+    action_std: float = 0.9  # fixed Gaussian std (MODEL.ACTION_STD)
+    action_std_fixed: bool = True  # False: trainable log-std vector of size 2L, initialised to 0
+    max_limbs: int = 12  # L, tokens per robot (12 for the unimals_100 train split)
+    token_dim: int = 52  # 30 limb + 2 x 11 joint features
+    hfield_dim: int = 1410  # 47 x 30 heightmap grid
+    embed_init: float = 0.1  # token-embedding weight ~ U(-embed_init, embed_init)
+    decoder_init: float = 0.01  # last decoder layer weight ~ U(-decoder_init, decoder_init)
+    layer_norm_eps: float = 1e-5
+    # Operand dtype of the encoder's matmuls (accumulation, parameters and everything else stay
+    # float32). "bfloat16" is a speed option for GPUs; the reference computes in float32.
+    matmul_dtype: str = "float32"
+
+    @property
+    def uses_hfield(self) -> bool:
+        return self.ext_mix == "late"
+
+    @property
+    def uses_dropout(self) -> bool:
+        embed = self.embed_dropout > 0 and self.pos_embedding in ("learnt", "abs")
+        return embed or self.encoder_dropout > 0
+
+
+# Per-task model heads (reference §8.2 table / §12): (ext_mix, decoder hidden dims).
+TASK_MODEL_HEADS: dict[str, tuple[str, tuple[int, ...]]] = {
+    "ft": ("none", ()),
+    "vt": ("late", (64,)),
+    "csr": ("late", (64,)),
+    "obstacle": ("late", (64, 64)),
+}
+
+
+def model_for_task(model: ModelConfig, task: str) -> ModelConfig:
+    """The model config with the heightmap encoder and decoder the reference uses for `task`."""
+    ext_mix, decoder_dims = TASK_MODEL_HEADS[task]
+    return dataclasses.replace(model, ext_mix=ext_mix, decoder_dims=decoder_dims)
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyperparameters (reference §6.1). Samples per iteration = num_envs * rollout_steps."""
+
+    num_envs: int = 2048
+    rollout_steps: int = 40  # 2048 x 40 = 81 920 = the reference's 32 x 2560
+    total_env_steps: int = 100_000_000  # PPO.MAX_STATE_ACTION_PAIRS
+    epochs: int = 8
+    minibatch_size: int = 5120  # PPO.BATCH_SIZE; minibatches per epoch = samples // this (drop-last)
+    clip_eps: float = 0.2  # ratio clipping, and value clipping when clip_value
+    clip_value: bool = True  # PPO.USE_CLIP_VALUE_FUNC
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    value_coef: float = 0.5  # multiplies L_V, which already carries its own factor 0.5 (§6.6)
+    entropy_coef: float = 0.0
+    learning_rate: float = 3e-4  # PPO.BASE_LR
+    min_learning_rate: float = 0.0  # PPO.MIN_LR, reached by the cosine at num_iterations
+    warmup_iters: int = 5
+    warmup_factor: float = 0.1
+    max_grad_norm: float = 0.5
+    adam_eps: float = 1e-5
+    kl_early_stop: float | None = 0.2  # KL_TARGET_COEF * 0.01; None disables the early stop
+    advantage_eps: float = 1e-5  # (A - mean) / (std + eps)
+    normalize_obs: bool = True
+    normalize_rewards: bool = True
+    obs_clip: float = 10.0
+    reward_clip: float = 10.0
+    norm_eps: float = 1e-8  # x / sqrt(var + eps) in both normalisers
+
+    @property
+    def batch_size(self) -> int:
+        return self.num_envs * self.rollout_steps
+
+    @property
+    def num_minibatches(self) -> int:
+        return self.batch_size // self.minibatch_size
+
+    @property
+    def num_iterations(self) -> int:
+        # The reference: 1e8 // 2560 // 32 = 1220.
+        return self.total_env_steps // self.batch_size
+
+
+@dataclass(frozen=True)
+class BalanceConfig:
+    """Dynamic replay-buffer balancing (reference §7): robots with short episodes are drawn
+    proportionally more often at reset, P_k ~ (max_episode_length / E_k)^prob_alpha."""
+
+    enabled: bool = True  # False: uniform robot draws (ENV.TASK_SAMPLING = uniform_random_strategy)
+    ema_alpha: float = 0.1  # E_k <- alpha * len + (1 - alpha) * E_k, per completed episode
+    prob_alpha: float = 1.0  # the exponent beta (TASK_SAMPLING.PROB_ALPHA)
+    warmup_iters: int = 30  # probabilities written after iterations < this are uniform
+    max_episode_length: int = 1000
+    seed_episodes: int = 10  # E_k is seeded with the mean of a robot's first this-many episodes
+
+
+@dataclass(frozen=True)
+class FidelityConfig:
+    """Fixes of plain bugs in the reference (`metamorph_reference.md` §13). True = fixed (the
+    default); the `reference` preset sets them all False to reproduce the reference."""
+
+    rollout_dropout_consistent: bool = True
+    """§8.5 / quirk 1. The reference samples a fresh embedding-dropout mask in every forward pass,
+    so the stored log-prob and value of a transition come from a different network than the
+    update's first forward pass (ratio != 1 before any step). Fix: each transition's dropout key
+    is drawn at act time, stored in the rollout and reused by every update pass, so log-probs and
+    values are computed by the same function in both places. False: fresh masks per pass."""
+
+    bootstrap_time_limit: bool = True
+    """§6.3 / quirk 7. The reference zeroes the advantage of a time-limit step and drops its
+    reward (delta * tau). Fix: a truncated step bootstraps from the value of the final in-episode
+    observation (`Rollout.truncation_values`); only a termination bootstraps from 0."""
+
+    obs_norm_ignores_padding: bool = True
+    """§2.9 / quirk 8. The reference's running observation statistics are per padded slot and
+    include the zeros of the padding tokens of smaller robots. Fix: padding tokens are left out of
+    the statistics (per-token counts)."""
+
+    balancing_without_lag: bool = True
+    """§7 / quirk 10. The reference's robot-sampling list lags the statistics by 1-2 iterations
+    (episodes started in iteration k use the list written after iteration k-2). Fix: the
+    probabilities written after iteration k are used from iteration k+1. (The reference's crash
+    on a robot with fewer than 10 finished episodes is always avoided, see `ppo.balance_weights`.)"""
+
+    @staticmethod
+    def reference() -> FidelityConfig:
+        return FidelityConfig(
+            rollout_dropout_consistent=False,
+            bootstrap_time_limit=False,
+            obs_norm_ignores_padding=False,
+            balancing_without_lag=False,
+        )
+
+
+@dataclass(frozen=True)
+class Config:
+    """Everything the model and PPO core need. The env/task config is added alongside."""
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    balance: BalanceConfig = field(default_factory=BalanceConfig)
+    fidelity: FidelityConfig = field(default_factory=FidelityConfig)
+    seed: int = 1409  # RNG_SEED of all three shipped configs
+
+
+def default() -> Config:
+    """Reference hyperparameters with every fix on."""
+    return Config()
+
+
+def reference() -> Config:
+    """The reference implementation: all fixes off and its 32 envs x 2560 steps."""
+    return Config(
+        ppo=PPOConfig(num_envs=32, rollout_steps=2560),
+        fidelity=FidelityConfig.reference(),
+    )
+
+
+def paper() -> Config:
+    """The paper's table (§14) where it differs from the code; fixes on."""
+    return Config(
+        model=ModelConfig(num_heads=1, encoder_dropout=0.1),
+        ppo=PPOConfig(entropy_coef=0.01),
+    )
+
+
+def smoke() -> Config:
+    """Seconds on a 2-core CPU: a 1-layer d=32 model, 16 envs x 32 steps."""
+    return Config(
+        model=ModelConfig(d_model=32, num_layers=1, num_heads=2, ffn_dim=64),
+        ppo=PPOConfig(
+            num_envs=16,
+            rollout_steps=32,
+            total_env_steps=16 * 32 * 20,
+            epochs=2,
+            minibatch_size=128,
+        ),
+        balance=BalanceConfig(warmup_iters=2),
+    )
+
+
+PRESETS = {"default": default, "reference": reference, "paper": paper, "smoke": smoke}

@@ -1,0 +1,424 @@
+"""Model and PPO core: hand-computed cases, invariances and a small learning run (CPU, fast)."""
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mmjax import testing as toy
+from mmjax.config import (
+    BalanceConfig,
+    Config,
+    FidelityConfig,
+    ModelConfig,
+    PPOConfig,
+    PRESETS,
+    model_for_task,
+)
+from mmjax.model import (
+    ActorCritic,
+    apply_model,
+    attention_weights,
+    init_params,
+    masked_gaussian_entropy,
+    masked_gaussian_log_prob,
+    parameter_counts,
+)
+from mmjax.ppo import (
+    Rollout,
+    balance_weights,
+    compute_gae,
+    init_balance_state,
+    init_obs_stats,
+    init_reward_scaler,
+    init_running_stats,
+    init_train_state,
+    learning_rate_schedule,
+    make_optimizer,
+    make_policy_fns,
+    make_update_fn,
+    policy_loss,
+    scale_rewards,
+    standardize_advantages,
+    update_balance,
+    update_episode_length_ema,
+    update_obs_stats,
+    update_running_stats,
+    value_loss,
+)
+
+SMALL = ModelConfig(d_model=32, num_layers=2, num_heads=2, ffn_dim=64, max_limbs=6)
+
+# ------------------------------------------------------------------------------ GAE
+
+
+def _gae_case():
+    # Columns = envs. Env 0: terminates at t=1, hits the time limit at t=3. Env 1: no episode end.
+    # Env 2: falls on the time-limit step (t=3, both flags). gamma = lambda = 0.5.
+    f = lambda rows: jnp.asarray(rows, jnp.float32)
+    rewards = f([[1, 0, 1], [2, 0, 1], [3, 0, 1], [4, 1, 1]])
+    values = f([[10, 0, 1], [20, 0, 1], [30, 0, 1], [40, 0, 1]])
+    terminated = jnp.asarray([[0, 0, 0], [1, 0, 0], [0, 0, 0], [0, 0, 1]], bool)
+    truncated = jnp.asarray([[0, 0, 0], [0, 0, 0], [0, 0, 0], [1, 0, 1]], bool)
+    truncation_values = jnp.full((4, 3), 99.0).at[3, 0].set(60.0).at[3, 2].set(100.0)
+    last_values = f([50, 2, 7])
+    return rewards, values, terminated, truncated, last_values, truncation_values
+
+
+def test_gae_fixed_bootstraps_truncation_not_termination():
+    adv, ret = compute_gae(*_gae_case(), gamma=0.5, gae_lambda=0.5, bootstrap_time_limit=True)
+    # Env 0 by hand: A3 = 4 + .5*60 - 40 = -6 (truncated: bootstrap from the final obs value);
+    # A2 = 3 + .5*40 - 30 + .25*A3 = -8.5; A1 = 2 - 20 = -18 (terminated: no bootstrap);
+    # A0 = 1 + .5*20 - 10 + .25*A1 = -3.5.
+    # Env 1: A3 = 1 + .5*2 = 2, then x0.25 per step back. Env 2: termination wins at t=3 -> 0;
+    # A2 = 1 + .5 - 1 = .5, A1 = .5 + .125, A0 = .5 + .25*.625.
+    expected = np.array(
+        [[-3.5, 0.03125, 0.65625], [-18.0, 0.125, 0.625], [-8.5, 0.5, 0.5], [-6.0, 2.0, 0.0]]
+    )
+    np.testing.assert_allclose(adv, expected, rtol=1e-6)
+    np.testing.assert_allclose(ret, expected + np.asarray(_gae_case()[1]), rtol=1e-6)
+
+
+def test_gae_reference_zeroes_time_limit_steps():
+    adv, ret = compute_gae(*_gae_case(), gamma=0.5, gae_lambda=0.5, bootstrap_time_limit=False)
+    # Env 0: A3 = 0 (tau = 0: reward dropped, target = old value 40); A2 = 3 + 20 - 30 = -7
+    # (m2 = 1 but A3 = 0); A1 = -18; A0 = -3.5. Envs 1 and 2 as in the fixed case.
+    expected = np.array(
+        [[-3.5, 0.03125, 0.65625], [-18.0, 0.125, 0.625], [-7.0, 0.5, 0.5], [0.0, 2.0, 0.0]]
+    )
+    np.testing.assert_allclose(adv, expected, rtol=1e-6)
+    np.testing.assert_allclose(ret[:, 0], [6.5, 2.0, 23.0, 40.0], rtol=1e-6)
+
+
+def test_advantage_standardisation_unbiased():
+    a = jnp.asarray([1.0, 2.0, 3.0, 6.0])
+    np.testing.assert_allclose(
+        standardize_advantages(a), (np.asarray(a) - 3.0) / (np.std(a, ddof=1) + 1e-5), rtol=1e-6
+    )
+
+
+# ------------------------------------------------------------------------------ normalisers
+
+
+def test_running_stats_match_numpy():
+    rng = np.random.default_rng(0)
+    batches = [rng.normal(3.0, 2.0, size=(n, 7)).astype(np.float32) for n in (5, 40, 13)]
+    stats = init_running_stats((7,))
+    for b in batches:
+        stats = update_running_stats(stats, jnp.asarray(b))
+    data = np.concatenate(batches)
+    np.testing.assert_allclose(stats.mean, data.mean(0), rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(stats.var, data.var(0), rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(stats.count, 58 + 1e-4, rtol=1e-6)
+
+
+@pytest.mark.parametrize("ignore_padding", [True, False])
+def test_obs_stats_padding(ignore_padding):
+    cfg = ModelConfig(max_limbs=4, token_dim=3)
+    rng = np.random.default_rng(1)
+    stats = init_obs_stats(cfg)
+    all_tokens, all_masks = [], []
+    for _ in range(3):
+        tokens = rng.normal(1.0, 2.0, size=(20, 4, 3)).astype(np.float32)
+        n_real = rng.integers(1, 4, size=20)  # slot 3 always padding
+        mask = np.arange(4)[None] >= n_real[:, None]
+        tokens[mask] = 0.0  # padding tokens are zeros, as the env delivers them
+        stats = update_obs_stats(stats, jnp.asarray(tokens), jnp.asarray(mask), ignore_padding)
+        all_tokens.append(tokens)
+        all_masks.append(mask)
+    tokens, mask = np.concatenate(all_tokens), np.concatenate(all_masks)
+    for slot in range(4):
+        x = tokens[:, slot] if not ignore_padding else tokens[~mask[:, slot], slot]
+        if len(x) == 0:  # never real: untouched initial statistics
+            np.testing.assert_allclose(stats.mean[slot], 0.0)
+            np.testing.assert_allclose(stats.var[slot], 1.0)
+            continue
+        np.testing.assert_allclose(stats.mean[slot], x.mean(0), rtol=1e-4, atol=1e-4)
+        np.testing.assert_allclose(stats.var[slot], x.var(0), rtol=1e-4, atol=1e-4)
+
+
+def test_reward_scaling_matches_vecnormalize_loop():
+    rng = np.random.default_rng(2)
+    rewards = rng.normal(1.0, 3.0, size=(12, 3)).astype(np.float32)
+    dones = rng.random((12, 3)) < 0.2
+    # Reference loop: baselines VecNormalize with RunningMeanStd(count=1e-4).
+    mean, var, count = 0.0, 1.0, 1e-4
+    ret = np.zeros(3)
+    expected = np.zeros_like(rewards)
+    for t in range(12):
+        ret = ret * 0.99 + rewards[t]
+        bm, bv, bc = ret.mean(), ret.var(), 3
+        delta, tot = bm - mean, count + bc
+        mean, var, count = mean + delta * bc / tot, (var * count + bv * bc + delta**2 * count * bc / tot) / tot, tot
+        expected[t] = np.clip(rewards[t] / np.sqrt(var + 1e-8), -10, 10)
+        ret[dones[t]] = 0.0
+    state, scaled = scale_rewards(init_reward_scaler(3), jnp.asarray(rewards), jnp.asarray(dones), 0.99, 10.0)
+    np.testing.assert_allclose(scaled, expected, rtol=1e-4)
+    np.testing.assert_allclose(state.stats.var, var, rtol=1e-4)
+
+
+# ------------------------------------------------------------------------------ balancing
+
+
+def _sequential_ema(robots, lengths, done, num_robots, alpha=0.1, n_seed=10):
+    ema, count, seed_sum = np.full(num_robots, -1.0), np.zeros(num_robots, int), np.zeros(num_robots)
+    for r, l, d in zip(robots.reshape(-1), lengths.reshape(-1), done.reshape(-1)):
+        if not d:
+            continue
+        count[r] += 1
+        if count[r] <= n_seed:
+            seed_sum[r] += l
+            if count[r] == n_seed:
+                ema[r] = seed_sum[r] / n_seed
+        else:
+            ema[r] = alpha * l + (1 - alpha) * ema[r]
+    return ema, count
+
+
+def test_episode_length_ema_equals_per_episode_processing():
+    rng = np.random.default_rng(3)
+    cfg = BalanceConfig()
+    state = init_balance_state(5)
+    chunks = []
+    for _ in range(3):  # several iterations; robots cross the 10-episode seed mid-batch
+        robots = rng.integers(0, 5, size=(30, 6))
+        lengths = rng.integers(1, 1001, size=(30, 6))
+        done = rng.random((30, 6)) < 0.3
+        state = update_episode_length_ema(state, jnp.asarray(robots), jnp.asarray(lengths), jnp.asarray(done), cfg)
+        chunks.append((robots, lengths, done))
+    all_ = [np.concatenate([c[i] for c in chunks]) for i in range(3)]
+    ema, count = _sequential_ema(*all_, num_robots=5)
+    np.testing.assert_array_equal(state.episode_count, count)
+    np.testing.assert_allclose(state.episode_length_ema, ema, rtol=1e-4)
+
+
+def test_balance_weights_formula_and_warmup():
+    cfg = BalanceConfig(warmup_iters=30, max_episode_length=1000)
+    ema = jnp.asarray([100.0, 50.0, -1.0])  # robot 2 has no estimate yet: gets the max weight
+    np.testing.assert_allclose(balance_weights(ema, 30, cfg), [10 / 50, 20 / 50, 20 / 50], rtol=1e-6)
+    np.testing.assert_allclose(balance_weights(ema, 29, cfg), [1 / 3] * 3, rtol=1e-6)
+    np.testing.assert_allclose(balance_weights(-jnp.ones(3), 100, cfg), [1 / 3] * 3, rtol=1e-6)
+    off = dataclasses.replace(cfg, enabled=False)
+    np.testing.assert_allclose(balance_weights(ema, 100, off), [1 / 3] * 3, rtol=1e-6)
+    beta = dataclasses.replace(cfg, prob_alpha=2.0)
+    np.testing.assert_allclose(balance_weights(ema[:2], 30, beta), [100 / 500, 400 / 500], rtol=1e-6)
+
+
+@pytest.mark.parametrize("without_lag", [True, False])
+def test_balance_lag(without_lag):
+    cfg = BalanceConfig(warmup_iters=0, seed_episodes=1)
+    state = init_balance_state(2)
+    used, written = [state.probs], []
+    for it, (l0, l1) in enumerate([(100, 200), (400, 100), (100, 100)]):
+        robots, lengths, done = jnp.asarray([0, 1]), jnp.asarray([l0, l1]), jnp.ones(2, bool)
+        # Fresh state each time so E_k equals this iteration's length exactly (seed_episodes=1).
+        state = update_balance(
+            state.replace(episode_count=jnp.zeros(2, jnp.int32), seed_sum=jnp.zeros(2)),
+            robots, lengths, done, it, cfg, without_lag,
+        )
+        written.append(np.asarray(balance_weights(jnp.asarray([l0, l1], jnp.float32), it, cfg)))
+        used.append(state.probs)  # in use during iteration it + 1
+    if without_lag:
+        for k in range(1, 4):
+            np.testing.assert_allclose(used[k], written[k - 1], rtol=1e-6)
+    else:  # iteration k uses the list written after k - 2; uniform for k <= 1
+        np.testing.assert_allclose(used[1], [0.5, 0.5])
+        for k in range(2, 4):
+            np.testing.assert_allclose(used[k], written[k - 2], rtol=1e-6)
+
+
+# ------------------------------------------------------------------------------ model
+
+
+def _tokens_and_masks(cfg, key, real_tokens=(2, 4, 6)):
+    mask = jnp.arange(cfg.max_limbs)[None] >= jnp.asarray(real_tokens)[:, None]
+    tokens = jax.random.normal(key, (len(real_tokens), cfg.max_limbs, cfg.token_dim)) * ~mask[..., None]
+    hfield = jax.random.normal(jax.random.fold_in(key, 1), (len(real_tokens), cfg.hfield_dim))
+    return tokens, mask, hfield if cfg.uses_hfield else None
+
+
+@pytest.mark.parametrize("task", ["ft", "obstacle"])
+def test_padded_tokens_change_no_real_output(task):
+    cfg = model_for_task(dataclasses.replace(SMALL, hfield_dim=20), task)
+    model = ActorCritic(cfg)
+    params = init_params(model, jax.random.key(0))
+    tokens, mask, hfield = _tokens_and_masks(cfg, jax.random.key(1))
+    garbage = 100.0 * jax.random.normal(jax.random.key(2), tokens.shape)
+    tokens_b = jnp.where(mask[..., None], garbage, tokens)
+    real_slots = jnp.repeat(~mask, 2, axis=1)
+    keys = jax.random.split(jax.random.key(3), 3)
+    forward = jax.jit(apply_model, static_argnums=0)
+    for dropout_keys in (None, keys):
+        mean_a, _, value_a = forward(model, params, tokens, mask, hfield, dropout_keys)
+        mean_b, _, value_b = forward(model, params, tokens_b, mask, hfield, dropout_keys)
+        np.testing.assert_allclose(jnp.where(real_slots, mean_a, 0), jnp.where(real_slots, mean_b, 0), atol=1e-6)
+        np.testing.assert_allclose(value_a, value_b, rtol=1e-5, atol=1e-6)
+    # Same dropout keys reproduce the network; other keys give another one.
+    np.testing.assert_array_equal(forward(model, params, tokens, mask, hfield, keys)[0], mean_a)
+    other = forward(model, params, tokens, mask, hfield, jax.random.split(jax.random.key(4), 3))[0]
+    assert not np.allclose(other, mean_a)
+    attn = jax.jit(attention_weights, static_argnums=0)(model, params, tokens, mask, hfield)
+    for net in ("actor", "critic"):
+        for w in attn[net]:
+            assert w.shape == (3, cfg.num_heads, cfg.max_limbs, cfg.max_limbs)
+            np.testing.assert_allclose(w.sum(-1), 1.0, rtol=1e-5)
+            assert float(jnp.max(jnp.where(mask[:, None, None, :], w, 0.0))) == 0.0
+
+
+def test_bfloat16_matmuls_close_to_float32():
+    cfg = dataclasses.replace(SMALL, num_layers=1)
+    tokens, mask, _ = _tokens_and_masks(cfg, jax.random.key(1))
+    params = init_params(ActorCritic(cfg), jax.random.key(0))
+    f32 = apply_model(ActorCritic(cfg), params, tokens, mask)
+    bf16 = apply_model(ActorCritic(dataclasses.replace(cfg, matmul_dtype="bfloat16")), params, tokens, mask)
+    assert bf16[0].dtype == jnp.float32
+    np.testing.assert_allclose(bf16[0], f32[0], atol=2e-2)
+    np.testing.assert_allclose(bf16[2], f32[2], atol=2e-2)
+
+
+def test_initialisation_matches_pytorch_semantics():
+    params = init_params(ActorCritic(SMALL), jax.random.key(0))["params"]["actor"]
+    d = SMALL.d_model
+    assert float(jnp.max(jnp.abs(params["embed"]["kernel"]))) <= 0.1
+    assert float(jnp.max(jnp.abs(params["embed"]["bias"]))) <= 1 / math.sqrt(52)
+    attn = params["layer_0"]["self_attn"]
+    assert float(jnp.max(jnp.abs(attn["in_proj"]["kernel"]))) <= math.sqrt(6 / (4 * d))
+    assert float(jnp.max(jnp.abs(attn["in_proj"]["bias"]))) == 0.0
+    assert float(jnp.max(jnp.abs(attn["out_proj"]["bias"]))) == 0.0
+    assert float(jnp.max(jnp.abs(params["layer_0"]["linear2"]["kernel"]))) <= 1 / math.sqrt(SMALL.ffn_dim)
+    assert float(jnp.max(jnp.abs(params["decoder_out"]["kernel"]))) <= 0.01
+    assert 0.7 < float(jnp.std(params["pos_embedding"])) < 1.3
+
+
+def test_parameter_counts_equal_reference():
+    expected = {
+        "ft": (1_657_858, 1_657_729),
+        "vt": (1_764_546, 1_764_481),
+        "obstacle": (1_768_706, 1_768_641),
+    }
+    for task, (actor, critic) in expected.items():
+        counts = parameter_counts(model_for_task(ModelConfig(), task))
+        assert (counts["actor"], counts["critic"]) == (actor, critic), task
+        assert counts["log_std"] == 0  # fixed std: not a parameter
+
+
+def test_masked_gaussian_by_hand():
+    mean = jnp.asarray([[0.0, 1.0, -1.0, 2.0]])
+    log_std = jnp.full((4,), math.log(0.5))
+    action = jnp.asarray([[0.5, 1.0, 0.0, 5.0]])
+    mask = jnp.asarray([[False, False, True, False]])
+    # z = (a - mu) / sigma = 1, 0, (masked), 6.
+    expected = -0.5 * (1 + 0 + 36) - 3 * math.log(0.5) - 3 * 0.5 * math.log(2 * math.pi)
+    np.testing.assert_allclose(masked_gaussian_log_prob(mean, log_std, action, mask), [expected], rtol=1e-6)
+    per_slot = 0.5 + 0.5 * math.log(2 * math.pi) + math.log(0.5)
+    np.testing.assert_allclose(masked_gaussian_entropy(log_std, mask), 3 * per_slot / 4, rtol=1e-6)
+
+
+def test_clipped_losses_by_hand():
+    ratio = jnp.asarray([1.5, 0.5, 1.1, 0.7])
+    adv = jnp.asarray([1.0, 1.0, -1.0, -1.0])
+    # min(rho A, clip(rho) A) = 1.2, 0.5, -1.1, -0.8 -> mean -0.05; |rho - 1| > .2 for 3 of 4.
+    loss, clip_fraction = policy_loss(jnp.log(ratio), jnp.zeros(4), adv, 0.2)
+    np.testing.assert_allclose(loss, 0.05, rtol=1e-5)
+    np.testing.assert_allclose(clip_fraction, 0.75)
+    v, v_old, ret = jnp.asarray([1.0, 0.0, 2.0, 0.5]), jnp.asarray([0.5, 0.5, 2.1, 0.5]), jnp.asarray([2.0, 0.0, 1.5, -1.0])
+    # V_clip = .7, .3, 2.0, .5; max sq errors 1.69, .09, .25, 2.25 -> 0.5 * mean = 0.535.
+    np.testing.assert_allclose(value_loss(v, v_old, ret, 0.2, True), 0.535, rtol=1e-5)
+    np.testing.assert_allclose(value_loss(v, v_old, ret, 0.2, False), 0.4375, rtol=1e-5)
+
+
+def test_learning_rate_schedule():
+    cfg = PPOConfig()
+    assert cfg.num_iterations == 1220
+    schedule = learning_rate_schedule(cfg)
+    cosine = lambda it: 3e-4 * 0.5 * (1 + math.cos(math.pi * it / 1220))
+    for it, factor in enumerate([0.1, 0.28, 0.46, 0.64, 0.82, 1.0, 1.0]):
+        np.testing.assert_allclose(schedule(it), factor * cosine(it), rtol=1e-5)
+    np.testing.assert_allclose(schedule(1000), cosine(1000), rtol=1e-4)
+
+
+def test_presets():
+    for name, preset in PRESETS.items():
+        cfg = preset()
+        assert cfg.ppo.num_minibatches >= 1, name
+    assert PRESETS["reference"]().fidelity == FidelityConfig.reference()
+    assert PRESETS["reference"]().ppo.batch_size == PRESETS["default"]().ppo.batch_size == 81920
+    assert PRESETS["paper"]().model.num_heads == 1
+
+
+# ------------------------------------------------------------------------------ the update
+
+
+def _synthetic_rollout(model, params, key, num_steps=4, num_envs=8):
+    cfg = model.cfg
+    policy = make_policy_fns(model)
+    n_real = jax.random.randint(key, (num_steps * num_envs,), 2, cfg.max_limbs + 1)
+    tokens, mask, hfield = _tokens_and_masks(cfg, jax.random.fold_in(key, 1), n_real)
+    act_mask = jnp.repeat(mask, 2, axis=1).at[:, :2].set(True)
+    out = policy.act(params, tokens, mask, act_mask, hfield, jax.random.fold_in(key, 2))
+    shape = lambda x: x.reshape((num_steps, num_envs) + x.shape[1:])
+    rewards = jax.random.normal(jax.random.fold_in(key, 3), (num_steps, num_envs))
+    done = jax.random.uniform(jax.random.fold_in(key, 4), (num_steps, num_envs)) < 0.2
+    return Rollout(
+        tokens=shape(tokens), obs_padding_mask=shape(mask), act_padding_mask=shape(act_mask), hfield=None,
+        actions=shape(out.actions), log_probs=shape(out.log_probs), values=shape(out.values), rewards=rewards,
+        terminated=done, truncated=jnp.zeros_like(done), truncation_values=jnp.zeros_like(rewards),
+        last_values=jnp.zeros(num_envs), dropout_keys=shape(out.dropout_keys),
+    )
+
+
+def test_update_reference_mode_and_kl_early_stop():
+    """The reference path (fresh dropout masks, zeroed time-limit steps) with a KL limit that
+    always triggers: the update must skip every step and leave the parameters unchanged."""
+    model = ActorCritic(dataclasses.replace(SMALL, num_layers=1))
+    ppo = PPOConfig(num_envs=8, rollout_steps=4, epochs=2, minibatch_size=16, kl_early_stop=-1.0)
+    optimizer = make_optimizer(ppo)
+    state = init_train_state(model, optimizer, jax.random.key(0))
+    rollout = jax.jit(_synthetic_rollout, static_argnums=0)(model, state.params, jax.random.key(1))
+    update = jax.jit(make_update_fn(model, optimizer, ppo, FidelityConfig.reference()))
+    new_state, metrics = update(state, rollout, jax.random.key(2))
+    same = jax.tree_util.tree_map(lambda a, b: bool(jnp.all(a == b)), state.params, new_state.params)
+    assert all(jax.tree_util.tree_leaves(same))
+    assert int(metrics["gradient_steps"]) == 0 and bool(metrics["early_stopped"])
+    assert int(new_state.iteration) == 1
+    # Fresh dropout masks in the update: the pre-step KL is not 0 (quirk 1 reproduced).
+    assert abs(float(metrics["first_step_approx_kl"])) > 1e-6
+
+
+# ------------------------------------------------------------------------------ learning
+
+
+def test_ppo_learns_token_reach():
+    num_iters = 20
+    cfg = Config(
+        model=ModelConfig(d_model=32, num_layers=1, num_heads=2, ffn_dim=64, max_limbs=5, action_std=0.5),
+        ppo=PPOConfig(num_envs=64, rollout_steps=16, total_env_steps=64 * 16 * num_iters, epochs=4,
+                      minibatch_size=256, learning_rate=1e-3),
+        balance=BalanceConfig(warmup_iters=3, max_episode_length=8, seed_episodes=2),
+    )
+    env = toy.ToyEnv(toy.make_toy_robots(max_limbs=5), max_episode_length=8)
+    model = ActorCritic(cfg.model)
+    optimizer, policy, iteration = toy.make_toy_iteration(cfg, env, model)
+    carry = toy.init_toy_carry(cfg, env, model, optimizer, jax.random.key(0))
+    eval_key = jax.random.key(7)
+    error_before = float(toy.mean_action_error(env, policy, carry, cfg, eval_key))
+    iteration = jax.jit(iteration)
+    rewards = []
+    for i in range(num_iters):
+        carry, metrics = iteration(carry)
+        rewards.append(float(metrics["mean_reward"]))
+        if i == 0:
+            np.testing.assert_allclose(metrics["learning_rate"], 0.1 * 1e-3, rtol=1e-5)
+            # Stored dropout keys: the update's first pass is the act-time network.
+            assert abs(float(metrics["first_step_approx_kl"])) < 1e-5
+            assert int(metrics["gradient_steps"]) == cfg.ppo.epochs * cfg.ppo.num_minibatches
+    error_after = float(toy.mean_action_error(env, policy, carry, cfg, eval_key))
+    # Target variance 1.5^2/3 = 0.75; optimum per-step reward = -std^2 = -0.25, start ~ -1.0.
+    assert error_before > 0.5
+    assert error_after < 0.15, (error_before, error_after)
+    assert np.mean(rewards[-5:]) > -0.5, rewards
+    # Balancing: robot 0's 5-step episodes vs 8-step time limits -> P = (1.6, 1, 1) / 3.6.
+    np.testing.assert_allclose(metrics["robot_probs"], [1.6 / 3.6, 1 / 3.6, 1 / 3.6], rtol=1e-5)
