@@ -39,6 +39,7 @@ from typing import Sequence
 import numpy as np
 
 TOL = 1e-6
+SOLVER_TOLERANCE = 1e-10  # both sides solve the contact problem this tightly for the check
 GEOMETRY_TOL = 1e-4  # MJX regularises segment closest points by 1e-6 (measured ~1e-6 m)
 
 
@@ -267,10 +268,14 @@ def check_template(
     geometry_tol: float = GEOMETRY_TOL,
     float32: bool = True,
     rollout_steps: int = 50,
+    solver_tolerance: float | None = SOLVER_TOLERANCE,
     progress: bool = False,
 ) -> list[RobotResult]:
     """Compares every robot of ``template`` with native MuJoCo (see the module docstring).
-    Needs float64 (``jax_enable_x64``); the float32 figures are computed on cast copies."""
+    Needs float64 (``jax_enable_x64``); the float32 figures are computed on cast copies.
+    ``solver_tolerance`` replaces the constraint solver's tolerance on both sides (None: keep
+    MuJoCo's 1e-8), so that the comparison measures the models, not where two Newton solvers
+    with different line searches happen to stop on a stiff contact state."""
     import jax
     import jax.numpy as jnp
     import mujoco
@@ -285,12 +290,19 @@ def check_template(
     rng = np.random.default_rng(seed)
     m0 = template.mj_model
 
+    if solver_tolerance is not None:
+        opt = template.model.opt
+        template = dataclasses.replace(
+            template, model=template.model.replace(opt=opt.replace(tolerance=jnp.full_like(opt.tolerance, solver_tolerance)))
+        )
     natives, samples, index = [], [], []
     qpos_t, qvel_t, ctrl_t = np.zeros((K, S, m0.nq)), np.zeros((K, S, m0.nv)), np.zeros((K, S, m0.nu))
     for k, robot in enumerate(template.robots):
         native = mujoco.MjModel.from_xml_string(
             native_mjcf(robot, ground_z=lay.ground_z, keep_exclusions=lay.keep_exclusions)
         )
+        if solver_tolerance is not None:
+            native.opt.tolerance = solver_tolerance
         qpos, qvel, ctrl = sample_states(native, robot, S, rng, lay.ground_z)
         qa, va = maps.native_qposadr[k, : native.nq], maps.native_dofadr[k, : native.nv]
         cm = native_ctrl_map(template, k, native)
@@ -452,6 +464,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--frame-skip", type=int, default=4)
     p.add_argument("--rollout-steps", type=int, default=50, help="control steps of the divergence figure (0: off)")
     p.add_argument("--no-float32", action="store_true", help="skip the float32 figures")
+    p.add_argument("--solver-tolerance", type=float, default=SOLVER_TOLERANCE,
+                   help="constraint solver tolerance on both sides (MuJoCo's default is 1e-8)")
     p.add_argument("--drop-exclusions", action="store_true", help="the reference's contact rule")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.add_argument("--max-limbs", type=int, default=12, help="tokens per robot, torso included")
@@ -490,6 +504,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         frame_skip=args.frame_skip,
         float32=not args.no_float32,
         rollout_steps=args.rollout_steps,
+        solver_tolerance=args.solver_tolerance,
         progress=not args.json,
     )
     wall = time.time() - t0

@@ -34,6 +34,12 @@ slot with the floor, plus the union over robots of their self-collision pairs in
 A pair is switched off for robot k with a large negative ``pair_margin`` (traced), so it never
 becomes an active constraint.
 
+Terrain (optional, ``TerrainGeom``): one world height-field geom ``terrain`` (asset ``terrain``,
+data all zeros in the template; the env writes each env's own elevation data into the traced
+``hfield_data`` per episode) with one explicit pair per slot, ``terrain:g{s}``, active exactly
+when the floor pair would be. With a terrain, the floor plane stays in the model (geom 0, so geom
+ids of the flat template are unchanged) but gets no pairs: the height field is the only ground.
+
 Equivalence with native MuJoCo on each robot's own MJCF is what makes all this trustworthy:
 ``python -m mmjax.template check ROBOT_DIR`` (see ``mmjax/equivalence.py``).
 """
@@ -154,6 +160,18 @@ def _f(x) -> str:
 
 
 @dataclasses.dataclass(frozen=True)
+class TerrainGeom:
+    """A world height field replacing the floor: ``nrow`` x ``ncol`` vertices, MuJoCo ``size``
+    ``(radius_x, radius_y, elevation_z, base_z)``, centred at ``pos``. Its elevation data is
+    per env (traced ``hfield_data``), written by ``mmjax.envs``."""
+
+    nrow: int
+    ncol: int
+    size: tuple[float, float, float, float]
+    pos: tuple[float, float, float]
+
+
+@dataclasses.dataclass(frozen=True)
 class TemplateLayout:
     """Everything static about the template: tree, hinge letters per slot, contact pairs."""
 
@@ -163,6 +181,7 @@ class TemplateLayout:
     ground_z: float
     keep_exclusions: bool
     max_limbs: int
+    terrain: TerrainGeom | None = None  # None: the flat floor plane at ground_z
 
     @property
     def num_slots(self) -> int:
@@ -175,6 +194,7 @@ def make_layout(
     ground_z: float = 1.0,
     keep_exclusions: bool = True,
     max_limbs: int = MAX_LIMBS,
+    terrain: TerrainGeom | None = None,
 ) -> TemplateLayout:
     tree = merge_trees(robots)
     letters: list[set] = [set() for _ in range(tree.num_slots)]
@@ -191,6 +211,7 @@ def make_layout(
         ground_z=float(ground_z),
         keep_exclusions=keep_exclusions,
         max_limbs=max_limbs,
+        terrain=terrain,
     )
 
 
@@ -203,10 +224,23 @@ def template_mjcf(layout: TemplateLayout, robot: Robot | None, slots: Sequence[i
         '<mujoco model="mmjax_template">',
         '  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>',
         '  <option timestep="0.005"><flag filterparent="enable"/></option>',
+    ]
+    ter = layout.terrain
+    if ter is not None:
+        lines.append(
+            f'  <asset><hfield name="terrain" nrow="{ter.nrow}" ncol="{ter.ncol}" size="{_f(ter.size)}"/></asset>'
+        )
+    hidden = ' rgba="0 0 0 0"' if ter is not None else ""  # with a terrain: no pairs, not drawn
+    lines += [
         "  <worldbody>",
         f'    <geom name="floor" type="plane" pos="0 0 {_f(layout.ground_z)}" size="100 100 1"'
-        ' contype="0" conaffinity="0" condim="3"/>',
+        f' contype="0" conaffinity="0" condim="3"{hidden}/>',
     ]
+    if ter is not None:
+        lines.append(
+            f'    <geom name="terrain" type="hfield" hfield="terrain" pos="{_f(ter.pos)}"'
+            ' contype="0" conaffinity="0" condim="3"/>'
+        )
     friction = np.array([0.7, 0.1, 0.1])
 
     def body(s: int, depth: int):
@@ -265,8 +299,9 @@ def template_mjcf(layout: TemplateLayout, robot: Robot | None, slots: Sequence[i
     if robot is not None:
         friction = np.max([limb.geom_friction for limb in robot.limbs], axis=0)
     fr = _f([friction[0], friction[0], friction[1], friction[2], friction[2]])
+    ground = "floor" if ter is None else "terrain"
     for s in range(tree.num_slots):
-        lines.append(f'    <pair name="floor:g{s}" geom1="floor" geom2="g{s}" condim="3" friction="{fr}"/>')
+        lines.append(f'    <pair name="{ground}:g{s}" geom1="{ground}" geom2="g{s}" condim="3" friction="{fr}"/>')
     for a, b in layout.self_pairs:
         lines.append(f'    <pair name="g{a}:g{b}" geom1="g{a}" geom2="g{b}" condim="3" friction="{fr}"/>')
     lines.append("  </contact>")
@@ -321,7 +356,8 @@ def compile_robot(layout: TemplateLayout, robot: Robot, slots: Sequence[int]) ->
             m.jnt_stiffness[jid] = 0.0
             m.dof_damping[m.jnt_dofadr[jid]] = 0.0
     # Pairs: active iff both geoms are real and the robot has that pair.
-    active = {("floor", f"g{s}") for s in slots}
+    ground = "floor" if layout.terrain is None else "terrain"
+    active = {(ground, f"g{s}") for s in slots}
     for a, b in robot.self_collision_pairs(layout.keep_exclusions):
         sa, sb = sorted((slots[a], slots[b]))
         active.add((f"g{sa}", f"g{sb}"))
@@ -437,7 +473,22 @@ class Template:
 
 
 def _put(m: mujoco.MjModel) -> mjx.Model:
-    return mjx.put_model(m, device=jax.devices("cpu")[0], impl="jax")
+    """``mjx.put_model``. MJX refuses a nonzero margin on height-field pairs (its height-field
+    colliders ignore margins), but the switched-off terrain pairs of ghost slots carry
+    ``PAIR_OFF_MARGIN``; the constraint stage still reads the traced ``pair_margin``
+    (active iff dist - margin < 0), so the model is put with those margins at 0 and the traced
+    field is then set to the real margins."""
+    hf = int(mujoco.mjtGeom.mjGEOM_HFIELD)
+    pairs = [p for p in range(m.npair) if hf in (m.geom_type[m.pair_geom1[p]], m.geom_type[m.pair_geom2[p]])]
+    if not pairs:
+        return mjx.put_model(m, device=jax.devices("cpu")[0], impl="jax")
+    margin = m.pair_margin.copy()
+    m.pair_margin[pairs] = 0.0
+    try:
+        mx = mjx.put_model(m, device=jax.devices("cpu")[0], impl="jax")
+    finally:
+        m.pair_margin[:] = margin
+    return mx.replace(pair_margin=jax.device_put(jnp.asarray(margin, mx.pair_margin.dtype), jax.devices("cpu")[0]))
 
 
 def build_template(
@@ -448,6 +499,7 @@ def build_template(
     max_limbs: int = MAX_LIMBS,
     layout: TemplateLayout | None = None,
     progress: bool = False,
+    terrain: TerrainGeom | None = None,
 ) -> Template:
     """Merges the robots into one template, compiles each into its shape with MuJoCo, checks
     that the static fields agree, and stacks the numeric fields into (K, ...) tables."""
@@ -458,7 +510,9 @@ def build_template(
         if len(r.limbs) > max_limbs:
             raise TemplateError(f"{r.path}: {len(r.limbs)} limbs exceed max_limbs = {max_limbs}")
     if layout is None:
-        layout = make_layout(robots, ground_z=ground_z, keep_exclusions=keep_exclusions, max_limbs=max_limbs)
+        layout = make_layout(
+            robots, ground_z=ground_z, keep_exclusions=keep_exclusions, max_limbs=max_limbs, terrain=terrain
+        )
     iterator = zip(robots, layout.tree.slot_of)
     if progress:
         from tqdm import tqdm
