@@ -1,0 +1,122 @@
+"""``python -m mmjax.envs rollout --task TASK --robots DIR --envs N --steps S [--seed K] [--json]``
+
+A random-action rollout (actions ~ Uniform(-1, 1) on every slot) of a mixed batch of the robots
+in DIR (robots drawn uniformly at every reset), printing per-task statistics: mean reward per
+env step, finished episodes by cause (fall, edge, escape success, time limit), NaN resets, and
+env steps/s of the jitted scan (compile time separate).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from typing import Sequence
+
+
+def _rollout(args) -> dict:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from mmjax.envs import EnvConfig, make_env
+    from unimals.robot import load_robot_dir
+
+    t0 = time.perf_counter()
+    robots = load_robot_dir(args.robots, limit=args.limit)
+    cfg = EnvConfig(task=args.task, num_envs=args.envs) if not args.reference else EnvConfig.reference(
+        task=args.task, num_envs=args.envs)
+    env = make_env(robots, cfg)
+    build_s = time.perf_counter() - t0
+    probs = jnp.ones(env.num_robots) / env.num_robots
+    A = 2 * env.max_limbs
+
+    def run(state, key):
+        def body(s, k):
+            a = jax.random.uniform(k, (env.num_envs, A), minval=-1.0, maxval=1.0)
+            s = env.step(s, a, probs)
+            done = s.terminated | s.truncated
+            i = s.info
+            stats = dict(
+                reward=s.reward.sum(), fell=i["fell"].sum(), edge=i["edge"].sum(), success=i["success"].sum(),
+                timeout=i["timeout"].sum(), nan_reset=i["nan_reset"].sum(), episodes=done.sum(),
+                terrain_reused=i["terrain_reused"].sum(),
+                episode_return=jnp.where(done, i["episode_return"], 0.0).sum(),
+                episode_length=jnp.where(done, i["episode_length"], 0).sum(),
+                nonfinite_obs=(~jnp.isfinite(s.obs.tokens)).sum() + (~jnp.isfinite(s.obs.hfield)).sum(),
+            )
+            return s, stats
+
+        state, stats = jax.lax.scan(body, state, jax.random.split(key, args.steps))
+        return state, jax.tree.map(lambda x: x.sum(0), stats)
+
+    key = jax.random.PRNGKey(args.seed)
+    t0 = time.perf_counter()
+    state = jax.jit(env.reset)(key, probs)
+    jax.block_until_ready(state)
+    reset_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    fn = jax.jit(run).lower(state, key).compile()
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    state, stats = fn(state, jax.random.fold_in(key, 1))
+    jax.block_until_ready(stats)
+    wall = time.perf_counter() - t0
+    stats = {k: float(np.asarray(v)) for k, v in stats.items()}
+    n_steps = args.envs * args.steps
+    eps = max(stats["episodes"], 1.0)
+    return {
+        "task": args.task, "robots": env.num_robots, "envs": args.envs, "steps": args.steps, "seed": args.seed,
+        "template_bodies": env.template.layout.num_slots, "contact_pairs": int(env.template.mj_model.npair),
+        "mean_reward_per_step": stats["reward"] / n_steps,
+        "episodes": int(stats["episodes"]), "ended_by_fall": int(stats["fell"]), "ended_by_edge": int(stats["edge"]),
+        "ended_by_success": int(stats["success"]), "ended_by_time_limit": int(stats["timeout"]),
+        "nan_resets": int(stats["nan_reset"]), "terrain_reused": int(stats["terrain_reused"]),
+        "mean_episode_return": stats["episode_return"] / eps if stats["episodes"] else None,
+        "mean_episode_length": stats["episode_length"] / eps if stats["episodes"] else None,
+        "nonfinite_obs": int(stats["nonfinite_obs"]),
+        "env_steps_per_s": n_steps / wall, "rollout_wall_s": wall, "compile_s": compile_s,
+        "reset_s": reset_s, "build_s": build_s, "device": str(jax.devices()[0]),
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from mmjax.envs.core import TASKS
+
+    parser = argparse.ArgumentParser(prog="python -m mmjax.envs", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("rollout", help="random-action rollout with per-task statistics")
+    p.add_argument("--task", required=True, choices=TASKS)
+    p.add_argument("--robots", required=True, help="robot folder (xml/NAME.xml + metadata/NAME.json)")
+    p.add_argument("--envs", type=int, required=True)
+    p.add_argument("--steps", type=int, required=True)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--limit", type=int, default=None, help="only the first N robots (sorted by name)")
+    p.add_argument("--reference", action="store_true", help="the reference preset (env-side fixes off)")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    args = parser.parse_args(argv)
+    if args.envs < 1 or args.steps < 1:
+        print("error: --envs and --steps must be positive", file=sys.stderr)
+        return 2
+    if args.limit is not None and args.limit < 1:
+        print("error: --limit must be positive", file=sys.stderr)
+        return 2
+    from mmjax.template import TemplateError
+    from unimals.robot import RobotError
+
+    try:
+        out = _rollout(args)
+    except (RobotError, TemplateError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        for k, v in out.items():
+            print(f"{k:>22}: {v:.4g}" if isinstance(v, float) else f"{k:>22}: {v}")
+    return 0 if out["nonfinite_obs"] == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

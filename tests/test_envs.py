@@ -1,0 +1,347 @@
+"""The tasks (mmjax.envs): token layout by hand and against native MuJoCo, reward sign and scale,
+fall / edge termination, truncation at the limit, NaN reset, auto-reset with a new robot,
+terrain statistics, heightmap grid and orientation (and physics = heightmap via MuJoCo ray casts),
+and the rollout command's argument errors. Compiled functions are shared per module."""
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from mmjax.envs import TOKEN_SLICES, EnvConfig, make_env
+from mmjax.envs import observations as O
+from mmjax.envs import terrain as T
+from unimals.robot import load_robot, native_mjcf
+
+HERE = Path(__file__).parent
+
+
+@pytest.fixture(scope="module")
+def robots():
+    return [load_robot(HERE / "robots" / "xml" / "biped.xml"), load_robot(HERE / "robots" / "xml" / "chain.xml")]
+
+
+@pytest.fixture(scope="module")
+def ft(robots):
+    env = make_env(robots, EnvConfig(task="ft", num_envs=4))
+    return env, jax.jit(env.reset), jax.jit(env.step)
+
+
+@pytest.fixture(scope="module")
+def vt(robots):
+    env = make_env(robots, EnvConfig(task="vt", num_envs=2))
+    return env, jax.jit(env.reset), jax.jit(env.step)
+
+
+HALF = jnp.asarray([0.5, 0.5])
+
+
+def _replace_data(state, **fields):
+    return state.replace(data=state.data.replace(**fields))
+
+
+# ----------------------------------------------------------------------------- layout
+
+
+def test_token_layout_table():
+    sizes = {k: s.stop - s.start for k, s in TOKEN_SLICES.items()}
+    assert O.TOKEN_DIM == 52 and O.LIMB_DIM == 30 and O.JOINT_DIM == 11
+    assert TOKEN_SLICES["body_xpos"] == slice(0, 3) and TOKEN_SLICES["body_xquat"] == slice(9, 13)
+    assert TOKEN_SLICES["body_shape"] == slice(28, 30)
+    assert TOKEN_SLICES["x/qpos"] == slice(30, 31) and TOKEN_SLICES["x/gear"] == slice(40, 41)
+    assert TOKEN_SLICES["y/qpos"] == slice(41, 42) and TOKEN_SLICES["y/gear"] == slice(51, 52)
+    assert sum(sizes.values()) == 52
+
+
+def test_heightmap_grid_matches_spec():
+    cols = [-10, -6, -5, -3, -2, -1, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 15, 16, 17, 18, 20, 22, 24, 28, 32, 40]
+    rows = [-40, -32, -28, -24, -22, -20, -18, -17, -16, -15, -13, -12, -11, -10, -9, -8, -7, -6, -5, -4, -3, -2, -1,
+            0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 15, 16, 17, 18, 20, 22, 24, 28, 32, 40]
+    assert O.COL_OFFSETS.tolist() == cols and O.ROW_OFFSETS.tolist() == rows and O.HFIELD_DIM == 1410
+
+
+@pytest.mark.slow
+def test_tokens_by_hand_and_against_native(robots, ft):
+    """Static features of the biped by hand from its XML; dynamic features (positions,
+    quaternions, Jacobian velocities, normalised joint angles) against native MuJoCo stepped
+    from the same state with the same controls."""
+    env, reset, step = ft
+    s = reset(jax.random.PRNGKey(0), HALF)
+    k = np.asarray(s.robot_idx)
+    n = int(np.nonzero(k == 0)[0][0])  # an env with the biped
+    tok = np.asarray(s.obs.tokens[n])
+    sl = TOKEN_SLICES
+    # torso: spawn position incl. the 1 m base, sphere r = 0.1 of density 800
+    np.testing.assert_allclose(tok[0, sl["body_pos"]], [0, 0, 1.6], atol=1e-6)
+    np.testing.assert_allclose(tok[0, sl["body_mass"]], 800 * 4 / 3 * np.pi * 0.1**3, rtol=1e-5)
+    np.testing.assert_allclose(tok[0, sl["body_shape"]], [0.1, 0.0], atol=1e-7)
+    assert not tok[0, 30:].any()  # the torso has no joints
+    # limb/0: capsule fromto 0 0 0 -> 0 0 -0.35 r 0.05, y hinge (-45, 45) deg, gear 150
+    np.testing.assert_allclose(tok[1, sl["body_pos"]], [0, 0.07, -0.07], atol=1e-6)
+    np.testing.assert_allclose(tok[1, sl["body_shape"]], [0.05, 0.175], atol=1e-6)
+    np.testing.assert_allclose(tok[1, sl["body_mass"]], 1000 * (np.pi * 0.05**2 * 0.35 + 4 / 3 * np.pi * 0.05**3), rtol=1e-5)
+    assert not tok[1, 30:41].any()  # no x hinge
+    np.testing.assert_allclose(tok[1, sl["y/jnt_pos"]], [0, -0.035, 0.035], atol=1e-6)
+    np.testing.assert_allclose(tok[1, sl["y/joint_range"]], np.deg2rad([-45, 45]), atol=1e-6)
+    np.testing.assert_allclose(tok[1, sl["y/joint_axis"]], [0, 1, 0], atol=1e-6)
+    assert tok[1, sl["y/gear"]][0] == 150
+    # limb/2: x hinge (-30, 30), axis (0, 0, -1), gear 200, and a y hinge (-60, 0), gear 250
+    np.testing.assert_allclose(tok[3, sl["x/joint_axis"]], [0, 0, -1], atol=1e-6)
+    assert tok[3, sl["x/gear"]][0] == 200 and tok[3, sl["y/gear"]][0] == 250
+    assert not tok[4:].any() and s.obs.obs_padding_mask[n].tolist() == [False] * 4 + [True] * 8
+    assert s.obs.act_padding_mask[n].tolist()[:8] == [True, True, True, False, True, False, False, False]
+    assert all(s.obs.act_padding_mask[n].tolist()[8:])
+    assert s.obs.hfield.shape == (4, 0)
+
+    # dynamics against native MuJoCo, every env
+    actions = jax.random.uniform(jax.random.PRNGKey(1), (4, 24), minval=-1, maxval=1)
+    s2 = step(s, actions, HALF)
+    maps = env.template.maps
+    for n in range(4):
+        r = int(k[n])
+        native = mujoco.MjModel.from_xml_string(native_mjcf(robots[r], ground_z=1.0))
+        d = mujoco.MjData(native)
+        qa, va = maps.native_qposadr[r, : native.nq], maps.native_dofadr[r, : native.nv]
+        d.qpos[:] = np.asarray(s.data.qpos[n], np.float64)[qa]
+        d.qvel[:] = np.asarray(s.data.qvel[n], np.float64)[va]
+        a = np.asarray(actions[n])
+        for j, limb in enumerate(robots[r].limbs):  # native motor order = joint order
+            for jt in limb.joints:
+                u = mujoco.mj_name2id(native, mujoco.mjtObj.mjOBJ_ACTUATOR, jt.name)
+                d.ctrl[u] = a[2 * j + "xy".index(jt.axis_letter)]
+        for _ in range(4):
+            mujoco.mj_step(native, d)
+        tok = np.asarray(s2.final_obs.tokens[n])
+        for t, limb in enumerate(robots[r].limbs):
+            b = t + 1  # native body id (world 0, then DFS)
+            jp, jr = np.zeros((3, native.nv)), np.zeros((3, native.nv))
+            mujoco.mj_jacBody(native, d, jp, jr, b)
+            xpos = d.xpos[b].copy()
+            xpos[0] -= d.xpos[1, 0]
+            np.testing.assert_allclose(tok[t, sl["body_xpos"]], xpos, atol=2e-4)
+            np.testing.assert_allclose(tok[t, sl["body_xquat"]], d.xquat[b], atol=2e-4)
+            np.testing.assert_allclose(tok[t, sl["body_xvelp"]], jp @ d.qvel, atol=5e-3, rtol=1e-3)
+            np.testing.assert_allclose(tok[t, sl["body_xvelr"]], jr @ d.qvel, atol=5e-3, rtol=1e-3)
+            for jt in limb.joints:
+                jid = mujoco.mj_name2id(native, mujoco.mjtObj.mjOBJ_JOINT, jt.name)
+                lo, hi = native.jnt_range[jid]
+                q = d.qpos[native.jnt_qposadr[jid]]
+                np.testing.assert_allclose(tok[t, sl[f"{jt.axis_letter}/qpos"]], (q - lo) / (hi - lo), atol=2e-4)
+                np.testing.assert_allclose(tok[t, sl[f"{jt.axis_letter}/qvel"]], d.qvel[native.jnt_dofadr[jid]], atol=5e-3, rtol=1e-3)
+
+
+# ----------------------------------------------------------------------------- rewards, termination
+
+
+@pytest.mark.slow
+def test_reward_sign_and_scale_when_pushed_forward(ft):
+    env, reset, step = ft
+    s = reset(jax.random.PRNGKey(2), HALF)
+    s = _replace_data(s, qvel=s.data.qvel.at[:, 0].set(1.0))  # push the torso forward at 1 m/s
+    s2 = step(s, jnp.zeros((4, 24)), HALF)
+    dx = np.asarray(s2.data.xpos[:, 1, 0] - s.data.xpos[:, 1, 0])
+    np.testing.assert_allclose(np.asarray(s2.reward), dx / 0.02, rtol=1e-4, atol=1e-4)
+    assert (np.asarray(s2.reward) > 0.6).all() and (np.asarray(s2.reward) < 1.1).all()
+    # pushed backwards: negative
+    s3 = step(_replace_data(s, qvel=s.data.qvel.at[:, 0].set(-1.0)), jnp.zeros((4, 24)), HALF)
+    assert (np.asarray(s3.reward) < -0.6).all()
+
+
+@pytest.mark.slow
+def test_fall_terminates_and_resets_with_new_robot(robots, ft):
+    env, reset, step = ft
+    s = reset(jax.random.PRNGKey(3), HALF)
+    h0 = np.array([r.torso_height - 0.2 for r in robots])[np.asarray(s.robot_idx)]
+    z = 1.0 + 0.5 * 0.5 * h0  # well below the fall threshold 0.5 h0 above the floor
+    s = _replace_data(s, qpos=s.data.qpos.at[:, 2].set(jnp.asarray(z, jnp.float32)))
+    s = s.replace(step_count=s.step_count.at[:].set(7))
+    probs = jnp.asarray([0.0, 1.0])
+    s2 = step(s, jnp.zeros((4, 24)), probs)
+    assert np.asarray(s2.terminated).all() and not np.asarray(s2.truncated).any()
+    assert np.asarray(s2.info["fell"]).all()
+    assert np.asarray(s2.info["episode_length"]).tolist() == [8] * 4
+    assert np.asarray(s2.info["episode_robot"]).tolist() == np.asarray(s.robot_idx).tolist()
+    assert np.asarray(s2.robot_idx).tolist() == [1] * 4 and np.asarray(s2.step_count).tolist() == [0] * 4
+    # the next observation is the new episode's: chain robot at its spawn pose
+    assert s2.obs.obs_padding_mask.tolist() == [[False] * 5 + [True] * 7] * 4
+    np.testing.assert_allclose(np.asarray(s2.data.qpos[:, 2]), 1.0 + robots[1].torso_height, atol=0.006)
+    assert not np.allclose(np.asarray(s2.final_obs.tokens), np.asarray(s2.obs.tokens))
+
+
+@pytest.mark.slow
+def test_truncation_at_time_limit(ft):
+    env, reset, step = ft
+    s = reset(jax.random.PRNGKey(4), HALF)
+    s = s.replace(step_count=s.step_count.at[:].set(998))
+    s2 = step(s, jnp.zeros((4, 24)), HALF)
+    assert not np.asarray(s2.truncated).any() and np.asarray(s2.step_count).tolist() == [999] * 4
+    s3 = step(s2, jnp.zeros((4, 24)), HALF)
+    assert np.asarray(s3.truncated).all() and not np.asarray(s3.terminated).any()
+    assert np.asarray(s3.info["timeout"]).all() and np.asarray(s3.info["episode_length"]).tolist() == [1000] * 4
+    assert np.asarray(s3.step_count).tolist() == [0] * 4
+    np.testing.assert_allclose(np.asarray(s3.info["episode_return"]), np.asarray(s2.reward + s3.reward), rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.slow
+def test_nan_env_is_reset_and_counted(ft):
+    env, reset, step = ft
+    s = reset(jax.random.PRNGKey(5), HALF)
+    s = _replace_data(s, qvel=s.data.qvel.at[0, 3].set(jnp.nan).at[1, 7].set(1e6))
+    s2 = step(s, jnp.zeros((4, 24)), HALF)
+    assert np.asarray(s2.info["nan_reset"]).tolist() == [True, True, False, False]
+    assert np.asarray(s2.truncated[:2]).all() and not np.asarray(s2.terminated[:2]).any()
+    assert np.asarray(s2.reward[:2]).tolist() == [0.0, 0.0]
+    for x in (s2.obs.tokens, s2.final_obs.tokens, s2.reward, s2.data.qpos, s2.data.qvel):
+        assert np.isfinite(np.asarray(x)).all()
+    assert np.asarray(s2.step_count[:2]).tolist() == [0, 0]
+
+
+# ----------------------------------------------------------------------------- VT
+
+
+@pytest.mark.slow
+def test_vt_edge_termination_and_heightmap(vt):
+    env, reset, step = vt
+    s = reset(jax.random.PRNGKey(6), HALF)
+    assert s.obs.hfield.shape == (2, 1410) and np.isfinite(np.asarray(s.obs.hfield)).all()
+    # the start is flat for >= 5 m ahead: the heightmap is 0 within 4 m ahead and 1 m behind
+    assert np.abs(np.asarray(s.obs.hfield)).max() < 1e-6
+    y = jnp.asarray([19.2, 5.0])
+    s2 = step(_replace_data(s, qpos=s.data.qpos.at[:, 1].set(y)), jnp.zeros((2, 24)), HALF)
+    assert np.asarray(s2.info["edge"]).tolist() == [True, False]
+    assert np.asarray(s2.terminated).tolist() == [True, False]
+
+
+@pytest.mark.slow
+def test_heightmap_orientation_and_physics_agree(vt):
+    """A step ahead (+x) shows at positive column offsets, a ridge on the left (+y) at negative
+    row offsets; turned by 90 degrees the ridge is ahead. MuJoCo ray casts on the physics height
+    field give the heights the heightmap reports (not mirrored, 0.1 m spacing)."""
+    env, reset, step = vt
+    spec = env.spec
+    s = reset(jax.random.PRNGKey(7), HALF)
+    xs, ys = spec.cell_center(np.arange(spec.nrow)[:, None], np.arange(spec.ncol)[None, :])
+    H = np.full((spec.nrow, spec.ncol), 1.0, np.float32)
+    H[:, (xs[0] > 1.0)] += 0.5  # a step 1 m ahead
+    H[(ys[:, 0] > 1.0) & (ys[:, 0] < 2.0), :] += 0.3  # a ridge 1-2 m to the left
+    data = jnp.asarray(spec.to_data(jnp.asarray(H)))
+    terrain = jnp.stack([data, data])
+    obs = jax.jit(env.observe)(s.data, s.robot_idx, terrain)
+    hf = np.asarray(obs.hfield[0]).reshape(47, 30)
+    rows, cols = O.ROW_OFFSETS, O.COL_OFFSETS
+    r0 = rows.tolist().index(0)
+    assert np.allclose(hf[r0, cols >= 11], 0.5) and np.allclose(hf[r0, cols <= 9], 0.0)
+    left = (rows <= -11) & (rows >= -19)
+    c0 = cols.tolist().index(0)
+    assert np.allclose(hf[left, c0], 0.3) and np.allclose(hf[rows > 0, c0], 0.0)
+    # turn the torso by +90 degrees (facing +y): the ridge is now ahead
+    yaw = np.pi / 2
+    quat = jnp.asarray([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)], jnp.float32)
+    qpos = s.data.qpos.at[:, 3:7].set(quat)
+    d = jax.jit(env._kinematics)(s.robot_idx, terrain, s.data.replace(qpos=qpos))
+    hf = np.asarray(jax.jit(env.observe)(d, s.robot_idx, terrain).hfield[0]).reshape(47, 30)
+    assert np.allclose(hf[r0, (cols >= 11) & (cols <= 18)], 0.3) and np.allclose(hf[r0, cols >= 22], 0.0)
+    assert np.allclose(hf[rows >= 11, c0], 0.5)  # the step (+x) is now on the right
+
+    # physics: ray casts on the MuJoCo model with this terrain, on a random VT terrain too
+    m = env.template.mj_models[0]
+    for H_ in (H, np.asarray(T.vt_heights(jax.random.PRNGKey(8), spec))):
+        m.hfield_data[:] = np.asarray(spec.to_data(jnp.asarray(H_)))
+        dd = mujoco.MjData(m)
+        mujoco.mj_forward(m, dd)
+        rng = np.random.default_rng(0)
+        for _ in range(40):
+            r, c = int(rng.integers(1, spec.nrow - 1)), int(rng.integers(1, spec.ncol - 1))
+            x, y = spec.cell_center(r, c)
+            geomid = np.zeros(1, np.int32)
+            dist = mujoco.mj_ray(m, dd, np.array([x, y, 10.0]), np.array([0, 0, -1.0]), None, 1, -1, geomid)
+            assert mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, geomid[0]) == "terrain"
+            np.testing.assert_allclose(10.0 - dist, H_[r, c], atol=2e-3)
+            rr, cc = spec.cell(jnp.asarray(x), jnp.asarray(y))
+            assert (int(rr), int(cc)) == (r, c)
+
+
+# ----------------------------------------------------------------------------- terrain statistics
+
+
+def test_vt_terrain_statistics():
+    spec = T.spec_for("vt")
+    Hs = np.asarray(jax.jit(jax.vmap(lambda k: T.vt_heights(k, spec)))(jax.random.split(jax.random.PRNGKey(0), 12)))
+    xs, _ = spec.cell_center(0, np.arange(spec.ncol))
+    kinds = {"hill": 0, "steps": 0, "rubble": 0}
+    for H in Hs:
+        assert H.min() >= 1.0 - 1e-6 and H.max() <= 2.2 + 1e-6
+        assert (H[:, xs < 3] == 1.0).all()  # start flat, and the next flat segment is >= 2 m
+        assert (H[:, (xs > 3) & (xs < 5)] == 1.0).all()
+        across_y = (H != H[:1]).any(0)  # only rubble varies across y
+        rub = H[:, across_y]
+        if rub.size:
+            kinds["rubble"] += 1
+            assert rub.max() <= 1.3 + 1e-6
+            plateau = np.isclose(rub, 1.2, atol=1e-4) | np.isclose(rub, 1.3, atol=1e-4)
+            assert plateau.mean() > 0.5  # plateaus of height c with narrow grooves
+        const = H[0, ~across_y]
+        if all(np.isclose(const, v, atol=1e-4).sum() >= 60 for v in (1.2, 1.4, 1.6)):  # >= 6 m per level
+            kinds["steps"] += 1
+        if const.max() > 1.6 + 1e-3:
+            kinds["hill"] += 1
+            assert round(float(const.max()), 1) in {1.7, 1.8, 1.9, 2.0, 2.1, 2.2}
+    assert all(v > 0 for v in kinds.values()), kinds
+
+
+@pytest.mark.parametrize("cylinders", [False, True])
+def test_obstacle_terrain_statistics(cylinders):
+    spec = T.spec_for("cylinders" if cylinders else "obstacles")
+    keys = jax.random.split(jax.random.PRNGKey(1), 8)
+    lay = [np.asarray(x) for x in jax.vmap(lambda k: T.obstacle_layout(k, cylinders))(keys)]
+    Hs = np.asarray(jax.vmap(lambda k: T.obstacle_heights(k, spec, cylinders))(keys))
+    for e in range(8):
+        pr, pc, pw, pl, rad, ok = (x[e] for x in lay)
+        assert ok.sum() >= 40  # 50 attempts, 10 tries each, on a sparse 40 x 100 m corridor
+        for i in np.nonzero(ok)[0]:
+            for j in np.nonzero(ok)[0]:
+                if i < j:  # footprints never overlap
+                    assert not (abs(pr[i] - pr[j]) < pw[i] + pw[j] and abs(pc[i] - pc[j]) < pl[i] + pl[j])
+        x = pc[ok] / 10 - 3
+        assert (x - pl[ok] / 10 >= 3 - 1e-6).all() and (x + pl[ok] / 10 <= 97 - 3 + 1e-6).all()
+        H = Hs[e]
+        assert set(np.unique(H)) == {1.0, 3.0}
+        w = spec.wall
+        assert (H[:w] == 3).all() and (H[:, -w:] == 3).all()
+        area = (H[w:-w, w:-w] == 3).sum()
+        if cylinders:
+            assert np.isclose(rad[ok][:, None] / 10, np.asarray(T.CYL_RADII)[None], atol=1e-5).any(1).all()
+            expect = (np.pi * rad[ok] ** 2).sum()
+        else:
+            assert set(pw[ok]) <= set(T.OBS_BOX_HALF) and set(pl[ok]) <= set(T.OBS_BOX_HALF)
+            expect = (4 * pw[ok] * pl[ok]).sum()
+        assert abs(area - expect) / expect < 0.05
+
+
+def test_bowl_terrain_statistics():
+    spec = T.spec_for("escape")
+    H = np.asarray(T.bowl_heights(jax.random.PRNGKey(2), spec))
+    xs, ys = spec.cell_center(np.arange(spec.nrow)[:, None], np.arange(spec.ncol)[None, :])
+    rho = np.sqrt(xs**2 + ys**2)
+    ring = H[(rho > 22) & (rho < 28)].mean() - 1
+    centre = H[rho < 3].mean() - 1
+    edge = H[(rho > 48) & (rho < 50)].mean() - 1
+    assert ring > 0.4 and centre < 0.05 and edge < 0.05
+    # the separable zoom matrix reproduces scipy's 2-D cubic zoom
+    from scipy import ndimage
+
+    B = np.random.default_rng(0).uniform(0.15, 1, (6, 6))
+    M = T._zoom_matrix(6, 4)
+    np.testing.assert_allclose(M @ B @ M.T, ndimage.zoom(B, 4, order=3), atol=1e-5)
+
+
+def test_rollout_command_bad_arguments(tmp_path):
+    from mmjax.envs.__main__ import main
+
+    assert main(["rollout", "--task", "ft", "--robots", str(tmp_path / "missing"), "--envs", "2", "--steps", "2"]) == 2
+    assert main(["rollout", "--task", "ft", "--robots", str(HERE / "robots"), "--envs", "0", "--steps", "2"]) == 2
+    with pytest.raises(SystemExit):
+        main(["rollout", "--task", "moon", "--robots", str(HERE / "robots"), "--envs", "2", "--steps", "2"])
