@@ -9,7 +9,9 @@ random actions drawn on device) over N envs, so steps/s = N * steps / wall time 
 
 Variants (levers of the design note), each a row of the table:
     native       the largest robot's own model (the baseline)
-    default      the padded template, MuJoCo's solver defaults (100 iterations, 50 line search)
+    default      the padded template (self-collision pairs capped per robot with MJX's
+                 max_geom_pairs, which is exact: see mmjax/template.py), MuJoCo's solver defaults
+    nocap        the padded template colliding every pair of the union
     iterN        the padded template with N solver iterations (and N line-search iterations)
     nativeiterN  the baseline with the same solver setting
     bucketsG     G templates (robots split by the number of torso children, as equal as it
@@ -207,6 +209,8 @@ def main():
                 c, t, bad = bench_native(largest, n, args.steps, args.repeats, int(v[10:]))
             elif v == "default":
                 c, t, bad = bench_template(template, n, args.steps, args.repeats)
+            elif v == "nocap":
+                c, t, bad = bench_template(build_template(robots, cap_self_pairs=False), n, args.steps, args.repeats)
             elif v.startswith("iter"):
                 c, t, bad = bench_template(template, n, args.steps, args.repeats, int(v[4:]))
             elif v.startswith("buckets"):

@@ -17,7 +17,17 @@ heads (heightmap encoder and decoder widths, §8.2 table).
 from __future__ import annotations
 
 import dataclasses
+import json
+import os
+import types
+import typing
 from dataclasses import dataclass, field
+from typing import Annotated
+
+import tyro
+
+from mmjax.envs.core import TASKS as ENV_TASKS
+from mmjax.envs.core import EnvConfig
 
 
 @dataclass(frozen=True)
@@ -58,11 +68,16 @@ class ModelConfig:
 
 
 # Per-task model heads (reference §8.2 table / §12): (ext_mix, decoder hidden dims).
+# The reference ships configs for ft, csr (VT) and obstacle only; cylinders get the obstacle
+# heads and the escape bowl (terrain, like VT) the VT heads.
 TASK_MODEL_HEADS: dict[str, tuple[str, tuple[int, ...]]] = {
     "ft": ("none", ()),
     "vt": ("late", (64,)),
     "csr": ("late", (64,)),
     "obstacle": ("late", (64, 64)),
+    "obstacles": ("late", (64, 64)),
+    "cylinders": ("late", (64, 64)),
+    "escape": ("late", (64,)),
 }
 
 
@@ -76,9 +91,10 @@ def model_for_task(model: ModelConfig, task: str) -> ModelConfig:
 class PPOConfig:
     """PPO hyperparameters (reference §6.1). Samples per iteration = num_envs * rollout_steps."""
 
-    num_envs: int = 2048
+    # `--envs` and `--total-steps` are the trainer's short flags for these two.
+    num_envs: Annotated[int, tyro.conf.arg(aliases=("--envs",))] = 2048
     rollout_steps: int = 40  # 2048 x 40 = 81 920 = the reference's 32 x 2560
-    total_env_steps: int = 100_000_000  # PPO.MAX_STATE_ACTION_PAIRS
+    total_env_steps: Annotated[int, tyro.conf.arg(aliases=("--total-steps",))] = 100_000_000  # PPO.MAX_STATE_ACTION_PAIRS
     epochs: int = 8
     minibatch_size: int = 5120  # PPO.BATCH_SIZE; minibatches per epoch = samples // this (drop-last)
     clip_eps: float = 0.2  # ratio clipping, and value clipping when clip_value
@@ -166,15 +182,53 @@ class FidelityConfig:
         )
 
 
+TASKS = (*ENV_TASKS, "toy")  # the trainer's --task choices
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """What `python -m mmjax.train` trains on and where it writes. On the command line these
+    fields have no prefix (`--task`, `--robots`, `--num-robots`, `--out`, ...)."""
+
+    task: str = "ft"
+    """ft (flat terrain), vt (variable terrain), obstacles, cylinders, escape (`mmjax.envs`);
+    toy = the stand-in env of `mmjax.testing` (no physics, for tests of the trainer). The
+    trainer sets env.task to this."""
+    robots: str = ""
+    """Robot folder (xml/NAME.xml + metadata/NAME.json); empty = the bundled unimals/data/train."""
+    num_robots: int = 0
+    """Train on the first this-many robots of the folder (sorted by name); 0 = all of them."""
+    out: str = ""
+    """Output folder (config.json, metrics.csv, tb/, checkpoints/, curve.png); empty =
+    runs/<timestamp>."""
+    checkpoint_every: int = 10
+    """Save a checkpoint every this-many iterations (and after the last one); the reference
+    saves every 10."""
+    keep_checkpoints: int = 3
+    """How many of the most recent checkpoints to keep."""
+    tensorboard: bool = True
+    """Write TensorBoard event files to OUT/tb (needs tensorboardX)."""
+    progress: bool = True
+    """Show a progress bar with steps/s and the mean return."""
+
+
 @dataclass(frozen=True)
 class Config:
-    """Everything the model and PPO core need. The env/task config is added alongside."""
+    """Everything a training run needs: model, PPO, balancing, fidelity fixes, env and the run.
+
+    The trainer derives a few fields (its config.json holds the result): `env.task` and
+    `env.num_envs` from `train.task` and `ppo.num_envs` (give `--task` and `--envs`),
+    `balance.max_episode_length` from `env.episode_length`, and `model.max_limbs`,
+    `model.token_dim`, `model.hfield_dim` from the env; `--task` also picks the model's task
+    heads (`model_for_task`) before the other flags apply."""
 
     model: ModelConfig = field(default_factory=ModelConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     balance: BalanceConfig = field(default_factory=BalanceConfig)
     fidelity: FidelityConfig = field(default_factory=FidelityConfig)
     seed: int = 1409  # RNG_SEED of all three shipped configs
+    train: Annotated[TrainConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=TrainConfig)
+    env: EnvConfig = field(default_factory=EnvConfig)
 
 
 def default() -> Config:
@@ -183,10 +237,12 @@ def default() -> Config:
 
 
 def reference() -> Config:
-    """The reference implementation: all fixes off and its 32 envs x 2560 steps."""
+    """The reference implementation: all fixes off (model/PPO and env side) and its 32 envs x
+    2560 steps."""
     return Config(
         ppo=PPOConfig(num_envs=32, rollout_steps=2560),
         fidelity=FidelityConfig.reference(),
+        env=EnvConfig.reference(),
     )
 
 
@@ -199,7 +255,8 @@ def paper() -> Config:
 
 
 def smoke() -> Config:
-    """Seconds on a 2-core CPU: a 1-layer d=32 model, 16 envs x 32 steps."""
+    """Seconds to minutes on a 2-core CPU: a 1-layer d=32 model, 16 envs x 32 steps, 20
+    iterations, the first 4 robots of the folder."""
     return Config(
         model=ModelConfig(d_model=32, num_layers=1, num_heads=2, ffn_dim=64),
         ppo=PPOConfig(
@@ -210,7 +267,62 @@ def smoke() -> Config:
             minibatch_size=128,
         ),
         balance=BalanceConfig(warmup_iters=2),
+        train=TrainConfig(num_robots=4, checkpoint_every=5),
     )
 
 
 PRESETS = {"default": default, "reference": reference, "paper": paper, "smoke": smoke}
+
+
+# --------------------------------------------------------------------------------------------
+# JSON round trip (the trainer's config.json)
+# --------------------------------------------------------------------------------------------
+
+
+def to_dict(cfg) -> dict:
+    """A config dataclass as plain JSON-able data (tuples become lists)."""
+    return dataclasses.asdict(cfg)
+
+
+def _from_data(hint, value):
+    origin = typing.get_origin(hint)
+    if origin is Annotated:
+        return _from_data(typing.get_args(hint)[0], value)
+    if dataclasses.is_dataclass(hint):
+        return from_dict(hint, value)
+    if origin in (typing.Union, types.UnionType):
+        if value is None:
+            return None
+        options = [a for a in typing.get_args(hint) if a is not type(None)]
+        return _from_data(options[0], value) if len(options) == 1 else value
+    if origin is tuple:
+        args = typing.get_args(hint)
+        item = args[0] if args else typing.Any
+        return tuple(_from_data(item, v) for v in value)
+    if hint is float and isinstance(value, int):
+        return float(value)
+    return value
+
+
+def from_dict(cls, data: dict):
+    """Inverse of `to_dict`; unknown keys are an error, missing keys take their defaults."""
+    hints = typing.get_type_hints(cls, include_extras=True)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(data) - names
+    if unknown:
+        raise ValueError(f"{cls.__name__}: unknown config fields {sorted(unknown)}")
+    return cls(**{k: _from_data(hints[k], v) for k, v in data.items()})
+
+
+def save_json(cfg: Config, path) -> None:
+    """Writes atomically (a temporary file renamed over `path`), so a kill never leaves half a file."""
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as f:
+        json.dump(to_dict(cfg), f, indent=2)
+        f.write("\n")
+    os.replace(tmp, path)
+
+
+def load_json(path) -> Config:
+    with open(path) as f:
+        return from_dict(Config, json.load(f))

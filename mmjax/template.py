@@ -182,6 +182,11 @@ class TemplateLayout:
     keep_exclusions: bool
     max_limbs: int
     terrain: TerrainGeom | None = None  # None: the flat floor plane at ground_z
+    # MJX's ``max_geom_pairs``: per collision group (sphere-capsule, capsule-capsule), only the
+    # pairs whose bounding spheres are nearest are collided. The cap is the largest number of
+    # pairs one robot really has in a group; every other pair of the union involves a ghost geom
+    # 100 m away, so the nearest ``cap`` pairs always include all of the robot's own: exact.
+    max_geom_pairs: int | None = None
 
     @property
     def num_slots(self) -> int:
@@ -195,15 +200,20 @@ def make_layout(
     keep_exclusions: bool = True,
     max_limbs: int = MAX_LIMBS,
     terrain: TerrainGeom | None = None,
+    cap_self_pairs: bool = True,
 ) -> TemplateLayout:
     tree = merge_trees(robots)
     letters: list[set] = [set() for _ in range(tree.num_slots)]
     pairs: set = set()
+    cap = 0
     for robot, slots in zip(robots, tree.slot_of):
         for limb, s in zip(robot.limbs, slots):
             letters[s].update(j.axis_letter for j in limb.joints)
-        for a, b in robot.self_collision_pairs(keep_exclusions):
+        own = robot.self_collision_pairs(keep_exclusions)
+        for a, b in own:
             pairs.add(tuple(sorted((slots[a], slots[b]))))
+        with_torso = sum(1 for a, _ in own if a == 0)  # sphere-capsule group; the rest capsule-capsule
+        cap = max(cap, with_torso, len(own) - with_torso)
     return TemplateLayout(
         tree=tree,
         letters=tuple(tuple(x for x in LETTERS if x in ls) for ls in letters),
@@ -212,6 +222,7 @@ def make_layout(
         keep_exclusions=keep_exclusions,
         max_limbs=max_limbs,
         terrain=terrain,
+        max_geom_pairs=max(cap, 1) if cap_self_pairs else None,
     )
 
 
@@ -230,6 +241,8 @@ def template_mjcf(layout: TemplateLayout, robot: Robot | None, slots: Sequence[i
         lines.append(
             f'  <asset><hfield name="terrain" nrow="{ter.nrow}" ncol="{ter.ncol}" size="{_f(ter.size)}"/></asset>'
         )
+    if layout.max_geom_pairs is not None:
+        lines.append(f'  <custom><numeric name="max_geom_pairs" data="{layout.max_geom_pairs}"/></custom>')
     hidden = ' rgba="0 0 0 0"' if ter is not None else ""  # with a terrain: no pairs, not drawn
     lines += [
         "  <worldbody>",
@@ -462,6 +475,7 @@ class Template:
             "contact_pairs": int(m.npair),
             "floor_pairs": self.layout.num_slots,
             "self_pairs": len(self.layout.self_pairs),
+            "max_geom_pairs": self.layout.max_geom_pairs,
             "robot_bodies_mean": float(np.mean([len(r.limbs) for r in robots])),
             "robot_dofs_mean": float(np.mean([r.dof for r in robots])),
             "robot_pairs_mean": float(
@@ -500,6 +514,7 @@ def build_template(
     layout: TemplateLayout | None = None,
     progress: bool = False,
     terrain: TerrainGeom | None = None,
+    cap_self_pairs: bool = True,
 ) -> Template:
     """Merges the robots into one template, compiles each into its shape with MuJoCo, checks
     that the static fields agree, and stacks the numeric fields into (K, ...) tables."""
@@ -511,7 +526,8 @@ def build_template(
             raise TemplateError(f"{r.path}: {len(r.limbs)} limbs exceed max_limbs = {max_limbs}")
     if layout is None:
         layout = make_layout(
-            robots, ground_z=ground_z, keep_exclusions=keep_exclusions, max_limbs=max_limbs, terrain=terrain
+            robots, ground_z=ground_z, keep_exclusions=keep_exclusions, max_limbs=max_limbs, terrain=terrain,
+            cap_self_pairs=cap_self_pairs,
         )
     iterator = zip(robots, layout.tree.slot_of)
     if progress:

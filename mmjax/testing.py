@@ -278,3 +278,89 @@ def mean_action_error(env: ToyEnv, policy: PolicyFns, carry: ToyCarry, cfg: Conf
     tokens = normalize(carry.obs_stats, state.tokens, cfg.ppo.obs_clip, cfg.ppo.norm_eps)
     mean = policy.mean_action(carry.train.params, tokens, obs_mask, None)
     return -env.reward(state, mean).mean()
+
+
+# --------------------------------------------------------------------------------------------
+# The same toy task behind the trainer's env interface (`mmjax.envs`: Obs / EnvState / Env with
+# reset(key, robot_probs) and step(state, actions, robot_probs), auto-reset inside step). The
+# trainer (`mmjax.rollout`, `python -m mmjax.train --task toy`) runs on it without physics.
+# --------------------------------------------------------------------------------------------
+
+
+@struct.dataclass
+class ToyObs:
+    tokens: jax.Array  # (N, L, F) raw token features
+    obs_padding_mask: jax.Array  # (N, L) True = padding token
+    act_padding_mask: jax.Array  # (N, 2L) True = no joint in that slot
+    hfield: jax.Array  # (N, H) heightmap; H = 0 here (flat)
+
+
+@struct.dataclass
+class ToyVecEnvState:
+    data: ToyEnvState
+    obs: ToyObs
+    final_obs: ToyObs  # obs before auto-reset (= obs where not done)
+    reward: jax.Array  # (N,) raw
+    terminated: jax.Array  # (N,) bool
+    truncated: jax.Array  # (N,) bool, time limit
+    robot_idx: jax.Array  # (N,) int32, the current episode's robot
+    step_count: jax.Array  # (N,) int32
+    key: jax.Array
+    info: dict  # (N,) arrays valid on done steps: episode_return, episode_length, episode_robot
+
+
+class ToyVecEnv:
+    """`ToyEnv` with the trainer's env interface: N envs, the PRNG key in the state, episode
+    statistics in `info`, robots drawn from `robot_probs` at every auto-reset."""
+
+    def __init__(self, num_envs: int, max_limbs: int = 5, token_dim: int = 52, hfield_dim: int = 0,
+                 max_episode_length: int = 8, seed: int = 0):
+        self.inner = ToyEnv(make_toy_robots(max_limbs, token_dim, seed), max_episode_length)
+        self.num_envs = num_envs
+        self.num_robots = self.inner.num_robots
+        self.max_limbs = max_limbs
+        self.token_dim = token_dim
+        self.hfield_dim = hfield_dim
+        self.max_episode_length = max_episode_length
+
+    def _obs(self, data: ToyEnvState, tokens) -> ToyObs:
+        obs_mask, act_mask = self.inner.masks(data)
+        hfield = jnp.zeros(tokens.shape[:1] + (self.hfield_dim,), jnp.float32)
+        return ToyObs(tokens=tokens, obs_padding_mask=obs_mask, act_padding_mask=act_mask, hfield=hfield)
+
+    def reset(self, key, robot_probs) -> ToyVecEnvState:
+        key, robot_key, reset_key = jax.random.split(key, 3)
+        robots = draw_robots(robot_key, robot_probs, (self.num_envs,)).astype(jnp.int32)
+        data = self.inner.reset(reset_key, robots)
+        obs = self._obs(data, data.tokens)
+        zeros = jnp.zeros((self.num_envs,), jnp.float32)
+        false = jnp.zeros((self.num_envs,), bool)
+        izeros = jnp.zeros((self.num_envs,), jnp.int32)
+        info = dict(episode_return=zeros, episode_length=izeros, episode_robot=robots, running_return=zeros)
+        return ToyVecEnvState(data=data, obs=obs, final_obs=obs, reward=zeros, terminated=false,
+                              truncated=false, robot_idx=robots, step_count=izeros, key=key, info=info)
+
+    def step(self, state: ToyVecEnvState, actions, robot_probs) -> ToyVecEnvState:
+        key, step_key = jax.random.split(state.key)
+        data, out = self.inner.step(state.data, actions, step_key, robot_probs)
+        done = out.terminated | out.truncated
+        running = state.info["running_return"] + out.reward
+        final_data = state.data.replace(step=out.episode_length, tokens=out.final_tokens)
+        info = dict(
+            episode_return=running,
+            episode_length=out.episode_length,
+            episode_robot=out.episode_robot,
+            running_return=jnp.where(done, 0.0, running),
+        )
+        return ToyVecEnvState(
+            data=data,
+            obs=self._obs(data, data.tokens),
+            final_obs=self._obs(final_data, out.final_tokens),
+            reward=out.reward,
+            terminated=out.terminated,
+            truncated=out.truncated,
+            robot_idx=data.robot,
+            step_count=data.step,
+            key=key,
+            info=info,
+        )

@@ -1,26 +1,418 @@
-"""``python -m mmjax.train``: the MetaMorph PPO trainer (arrives with the trainer issue).
+"""``python -m mmjax.train``: train one MetaMorph Transformer policy on many UNIMAL robots.
 
-Until then this entry point loads the bundled robots, builds their padded template and says so,
-so the README's first command already exercises the install and the robot pipeline.
+    python -m mmjax.train                                # CPU: smoke preset, 4 bundled robots;
+                                                         # GPU: the full default configuration
+    python -m mmjax.train --preset paper --task vt --robots DIR --envs 4096 --out runs/vt
+    python -m mmjax.train --resume runs/vt               # continue from the last checkpoint
+    python -m mmjax.train --help                         # every field of every preset
+
+Presets (`mmjax.config`): ``default`` (the reference's hyperparameters, bug fixes on),
+``reference`` (fixes off, 32 envs x 2560 steps), ``paper`` (the paper's table), ``smoke`` (a
+tiny model and batch, minutes on a 2-core CPU); ``auto`` (the default) is ``default`` on a GPU
+and ``smoke`` elsewhere. Any field can be overridden (``--ppo.epochs 4``,
+``--model.num-heads 1``, ``--fidelity.bootstrap-time-limit False``); the run's own fields have
+short names: ``--task --robots --num-robots --out --seed --envs --total-steps``.
+
+The output folder (``--out``, default ``runs/<timestamp>``) holds ``config.json`` (the full,
+effective configuration), ``metrics.csv`` (one row per iteration), ``tb/`` (TensorBoard),
+``checkpoints/`` (Orbax, the last few), ``summary.json`` (device, compile time and throughput
+of each session) and ``curve.png``. ``--resume DIR`` reads DIR/config.json, restores the last
+complete checkpoint and continues exactly where it left off (the same metrics as an
+uninterrupted run, on CPU); it survives a kill at any moment. With ``--resume`` only
+``--total-steps`` and the logging/checkpoint options may be changed. ``--stop-after N`` and
+``--time-limit-min M`` end a session early, with a checkpoint, for budgeted machines.
+
+Every iteration is one jitted function (`mmjax.rollout.make_iteration`): rollout, PPO update
+and balancing all on device; the host only fetches the iteration's metrics.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import math
 import sys
+import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated, Literal
+
+import tyro
+
+from mmjax.config import PRESETS, TASK_MODEL_HEADS, TASKS, Config, load_json, model_for_task, save_json
+
+BUNDLED_ROBOTS = Path(__file__).resolve().parents[1] / "unimals" / "data" / "train"
+PresetName = Literal["auto", "default", "reference", "paper", "smoke"]
+
+# Fields that may differ from the saved config on --resume (they do not change what is computed
+# per iteration; total_env_steps changes the length of the cosine schedule from then on).
+RESUME_MUTABLE = {
+    "ppo.total_env_steps",
+    "train.checkpoint_every",
+    "train.keep_checkpoints",
+    "train.tensorboard",
+    "train.progress",
+}
+
+
+class ConfigError(ValueError):
+    """A bad configuration value; main() prints it and exits with status 2."""
+
+
+# --------------------------------------------------------------------------------------------
+# Command line
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Cli:
+    """Train a MetaMorph Transformer policy with PPO on UNIMAL robots (MuJoCo MJX)."""
+
+    config: Annotated[Config, tyro.conf.arg(name="")]
+    preset: PresetName = "auto"
+    """Starting configuration: auto = default on a GPU, smoke otherwise."""
+    resume: str = ""
+    """Continue the run in this output folder from its last complete checkpoint."""
+    stop_after: int = 0
+    """End this session (with a checkpoint) once this many iterations are done in total; 0 = run
+    to the end. The schedule still spans the whole run."""
+    time_limit_min: float = 0.0
+    """End this session (with a checkpoint) after this many minutes; 0 = no limit."""
+
+
+def has_gpu() -> bool:
+    import jax
+
+    return jax.default_backend() in ("gpu", "cuda", "rocm")
+
+
+def preset_config(name: str) -> Config:
+    if name == "auto":
+        name = "default" if has_gpu() else "smoke"
+    return PRESETS[name]()
+
+
+def for_task(cfg: Config, task: str) -> Config:
+    """cfg for `task`: train.task set and the model heads the reference uses for it (heightmap
+    encoder, decoder widths; §8.2 table). Flags given after this still override the heads."""
+    model = model_for_task(cfg.model, task) if task in TASK_MODEL_HEADS else cfg.model
+    return dataclasses.replace(cfg, model=model, train=dataclasses.replace(cfg.train, task=task))
+
+
+def _pre_parse(argv: list[str]) -> tuple[str, str, str | None]:
+    """--preset, --resume and --task, which decide the defaults the full parse starts from."""
+    import argparse
+
+    parser = argparse.ArgumentParser(add_help=False)
+    parser.add_argument("--preset", default="auto")
+    parser.add_argument("--resume", default="")
+    parser.add_argument("--task", default=None)
+    known, _ = parser.parse_known_args(argv)
+    return known.preset, known.resume, known.task
+
+
+def _flat(obj, prefix="") -> dict:
+    out = {}
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if dataclasses.is_dataclass(v):
+            out.update(_flat(v, f"{prefix}{f.name}."))
+        else:
+            out[f"{prefix}{f.name}"] = v
+    return out
+
+
+def parse_args(argv: list[str]) -> Cli:
+    """The full CLI: the preset (or, with --resume, the saved config) overridden by the flags."""
+    preset, resume, task = _pre_parse(argv)
+    derived = (("--env.task", "--task"), ("--env.num-envs", "--envs"),
+               ("--balance.max-episode-length", "--env.episode-length"))
+    for flag, instead in derived:
+        if any(a == flag or a.startswith(flag + "=") for a in argv):
+            raise ConfigError(f"{flag} is set from {instead}; give {instead}")
+    if preset not in ("auto", *PRESETS):
+        raise ConfigError(f"--preset {preset!r}: choose one of auto, {', '.join(PRESETS)}")
+    if resume:
+        saved_path = Path(resume) / "config.json"
+        if not saved_path.exists():
+            raise ConfigError(f"--resume {resume}: no config.json there (not a training output folder)")
+        base = load_json(saved_path)
+    else:
+        base = preset_config(preset)
+        base = for_task(base, task or base.train.task)
+    cli = tyro.cli(
+        Cli,
+        default=Cli(config=base, preset=preset, resume=resume),
+        args=argv,
+        config=(tyro.conf.FlagConversionOff,),
+    )
+    if resume:
+        if any(a == "--preset" or a.startswith("--preset=") for a in argv):
+            raise ConfigError("--resume continues a run with its saved config.json; --preset cannot be given")
+        before, after = _flat(base), _flat(cli.config)
+        changed = sorted(k for k in before if before[k] != after[k] and k != "train.out")
+        frozen = [k for k in changed if k not in RESUME_MUTABLE]
+        if frozen:
+            raise ConfigError(
+                f"--resume: cannot change {', '.join(frozen)} of a run (only {', '.join(sorted(RESUME_MUTABLE))})"
+            )
+        if cli.config.train.out and Path(cli.config.train.out).resolve() != Path(resume).resolve():
+            raise ConfigError("--resume DIR writes to DIR; do not give another --out")
+        cli = dataclasses.replace(cli, config=dataclasses.replace(
+            cli.config, train=dataclasses.replace(cli.config.train, out=str(resume))))
+    return cli
+
+
+def validate(cfg: Config) -> None:
+    """Semantic checks the types cannot express; raises ConfigError with the field named."""
+    p, t, m = cfg.ppo, cfg.train, cfg.model
+    problems = []
+    if t.task not in TASKS:
+        problems.append(f"--task {t.task!r}: choose one of {', '.join(TASKS)}")
+    for name, value in [("--envs/--ppo.num-envs", p.num_envs), ("--ppo.rollout-steps", p.rollout_steps),
+                        ("--ppo.epochs", p.epochs), ("--ppo.minibatch-size", p.minibatch_size),
+                        ("--checkpoint-every", t.checkpoint_every), ("--keep-checkpoints", t.keep_checkpoints),
+                        ("--model.d-model", m.d_model), ("--model.num-heads", m.num_heads)]:
+        if value < 1:
+            problems.append(f"{name} must be >= 1 (got {value})")
+    if p.num_envs >= 1 and p.rollout_steps >= 1:
+        if p.minibatch_size > p.batch_size:
+            problems.append(
+                f"--ppo.minibatch-size {p.minibatch_size} is larger than the {p.batch_size} samples of an "
+                f"iteration (--envs {p.num_envs} x --ppo.rollout-steps {p.rollout_steps})"
+            )
+        if p.total_env_steps < p.batch_size:
+            problems.append(
+                f"--total-steps {p.total_env_steps} is less than one iteration ({p.batch_size} samples)"
+            )
+    if m.num_heads >= 1 and m.d_model % m.num_heads:
+        problems.append(f"--model.d-model {m.d_model} is not divisible by --model.num-heads {m.num_heads}")
+    if t.num_robots < 0:
+        problems.append(f"--num-robots must be >= 0 (got {t.num_robots})")
+    if t.robots and not Path(t.robots).is_dir():
+        problems.append(f"--robots {t.robots}: no such folder")
+    if not 0 < cfg.balance.ema_alpha <= 1:
+        problems.append(f"--balance.ema-alpha must be in (0, 1] (got {cfg.balance.ema_alpha})")
+    if m.ext_mix not in ("none", "late"):
+        problems.append(f"--model.ext-mix {m.ext_mix!r}: choose none or late")
+    if m.matmul_dtype not in ("float32", "bfloat16"):
+        problems.append(f"--model.matmul-dtype {m.matmul_dtype!r}: choose float32 or bfloat16")
+    if t.task != "toy":
+        try:
+            effective_env_config(cfg).validate()
+        except ValueError as e:
+            problems.append(f"env: {e}")
+    if problems:
+        raise ConfigError("bad configuration:\n  " + "\n  ".join(problems))
+
+
+# --------------------------------------------------------------------------------------------
+# Env
+# --------------------------------------------------------------------------------------------
+
+
+def effective_env_config(cfg: Config):
+    """The EnvConfig the trainer builds: cfg.env with the run's task and number of envs."""
+    task = cfg.env.task if cfg.train.task == "toy" else cfg.train.task
+    return dataclasses.replace(cfg.env, task=task, num_envs=cfg.ppo.num_envs)
+
+
+def build_env(cfg: Config):
+    """The env for cfg.train.task and the effective config: env.task / env.num_envs from the
+    run, the model's token count, token and heightmap widths from the env, and the balancing's
+    episode-length scale from the env's time limit. (The model's task heads are `for_task`'s,
+    applied by the CLI before the flags.) Returns (env, cfg, robot names)."""
+    t = cfg.train
+    env_cfg = effective_env_config(cfg)
+    if t.task == "toy":
+        from mmjax.testing import ToyVecEnv
+
+        hfield_dim = cfg.model.hfield_dim if cfg.model.uses_hfield else 0
+        env = ToyVecEnv(cfg.ppo.num_envs, max_limbs=cfg.model.max_limbs, token_dim=cfg.model.token_dim,
+                        hfield_dim=hfield_dim)
+        names = [f"toy{k}" for k in range(env.num_robots)]
+        model = cfg.model
+        episode_length = env.max_episode_length
+    else:
+        from mmjax.envs import make_env
+        from unimals.robot import load_robot_dir
+
+        robots = load_robot_dir(t.robots or BUNDLED_ROBOTS, limit=t.num_robots or None)
+        env = make_env(robots, env_cfg)
+        names = [r.name for r in robots]
+        model = cfg.model
+        episode_length = env_cfg.episode_length
+    model = dataclasses.replace(
+        model, max_limbs=int(env.max_limbs), token_dim=int(env.token_dim), hfield_dim=int(env.hfield_dim)
+    )
+    balance = dataclasses.replace(cfg.balance, max_episode_length=int(episode_length))
+    return env, dataclasses.replace(cfg, model=model, balance=balance, env=env_cfg), names
+
+
+# --------------------------------------------------------------------------------------------
+# Training
+# --------------------------------------------------------------------------------------------
+
+
+def default_out_dir() -> Path:
+    return Path("runs") / time.strftime("%Y%m%d-%H%M%S")
+
+
+def _progress(total: int, initial: int, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, unit="it", dynamic_ncols=True, disable=not enabled,
+                file=sys.stderr, mininterval=1.0)
+
+
+def run(cfg: Config, *, resume: bool = False, stop_after: int = 0, time_limit_min: float = 0.0,
+        out=print) -> dict:
+    """Train (or, with resume, continue) the run configured by `cfg` in cfg.train.out.
+    Returns this session's summary (also appended to OUT/summary.json)."""
+    import jax
+    import numpy as np
+
+    from mmjax.checkpoint import Checkpointer
+    from mmjax.metrics import MetricsLogger, flatten_metrics, plot_curve
+    from mmjax.model import ActorCritic, parameter_counts
+    from mmjax.rollout import make_iteration
+
+    validate(cfg)
+    out_dir = Path(cfg.train.out) if cfg.train.out else default_out_dir()
+    cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, out=str(out_dir)))
+    if not resume and ((out_dir / "config.json").exists() or (out_dir / "metrics.csv").exists()):
+        raise ConfigError(f"{out_dir} already holds a run: continue it with --resume {out_dir}, or give another --out")
+    t_start = time.time()
+    env, cfg, robot_names = build_env(cfg)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if resume:
+        saved = load_json(out_dir / "config.json")
+        allowed = dataclasses.replace(saved, ppo=dataclasses.replace(saved.ppo, total_env_steps=cfg.ppo.total_env_steps),
+                                      train=cfg.train)
+        if allowed != cfg:
+            raise ConfigError(f"--resume {out_dir}: the env/config built now differs from config.json")
+    save_json(cfg, out_dir / "config.json")
+
+    ppo = cfg.ppo
+    num_iterations = ppo.num_iterations
+    model = ActorCritic(cfg.model)
+    counts = parameter_counts(cfg.model)
+    out(f"mmjax.train: task {cfg.train.task}, {env.num_robots} robots, {ppo.num_envs} envs x "
+        f"{ppo.rollout_steps} steps = {ppo.batch_size} samples/iteration, {num_iterations} iterations "
+        f"({num_iterations * ppo.batch_size:,} env steps); device {jax.devices()[0].device_kind} "
+        f"({jax.default_backend()}); model {counts['actor']:,} + {counts['critic']:,} parameters; out {out_dir}")
+
+    _, _, init, iteration = make_iteration(cfg, env, model)
+    carry = jax.jit(init)(jax.random.key(cfg.seed))
+    checkpointer = Checkpointer(out_dir / "checkpoints", keep=cfg.train.keep_checkpoints)
+    start, time_before = 0, 0.0
+    if resume:
+        latest = checkpointer.latest_step()
+        if latest is not None:
+            carry, meta = checkpointer.restore(carry)
+            start, time_before = int(meta["iteration"]), float(meta.get("time_s", 0.0))
+            if int(carry.train.iteration) != start:
+                raise RuntimeError(f"checkpoint {latest}: iteration {int(carry.train.iteration)} != {start}")
+            out(f"resumed from checkpoint {latest} ({start} iterations done)")
+        else:
+            out("no complete checkpoint yet: starting from the beginning")
+    end = num_iterations if stop_after <= 0 else min(stop_after, num_iterations)
+    if start >= end:
+        checkpointer.close()
+        out(f"nothing to do: {start} of {num_iterations} iterations already done")
+        return {"iterations": [start, start], "finished": start >= num_iterations}
+    logger = MetricsLogger(out_dir, tensorboard=cfg.train.tensorboard, purge_step=start + 1 if resume else None)
+    logger.truncate_after(start)
+
+    t0 = time.time()
+    step = jax.jit(iteration).lower(carry).compile()
+    compile_s = time.time() - t0
+    out(f"compiled one training iteration in {compile_s:.1f} s (setup {t0 - t_start:.1f} s)")
+
+    deadline = time.time() + 60 * time_limit_min if time_limit_min > 0 else math.inf
+    bar = _progress(num_iterations, start, cfg.train.progress)
+    rates: list[float] = []
+    last_row: dict = {}
+    session_t0 = time.time()
+    last_t = session_t0
+
+    def write(done: int, metrics) -> None:
+        nonlocal last_t, last_row
+        metrics = jax.device_get(metrics)
+        now = time.time()
+        dt = now - last_t
+        last_t = now
+        rate = ppo.batch_size / dt if dt > 0 else float("nan")
+        rates.append(rate)
+        row = {"iteration": done, "env_steps": done * ppo.batch_size,
+               "time_s": time_before + now - session_t0, "iteration_s": dt, "steps_per_s": rate}
+        row.update(flatten_metrics(metrics, robot_names))
+        logger.log(row)
+        last_row = row
+        bar.update(1)
+        bar.set_postfix(steps_s=f"{rate:,.0f}", mean_return=f"{row['mean_return']:.1f}", refresh=False)
+
+    def checkpoint(done: int) -> None:
+        logger.flush()
+        checkpointer.save(done, carry, {"iteration": done, "env_steps": done * ppo.batch_size,
+                                        "time_s": time_before + time.time() - session_t0})
+
+    pending = None
+    done = start
+    try:
+        for it in range(start, end):
+            new_carry, metrics = step(carry)  # dispatched asynchronously
+            if pending is not None:
+                write(*pending)  # the previous iteration's metrics, while this one runs
+            carry, done, pending = new_carry, it + 1, (it + 1, metrics)
+            stop = done == end or time.time() > deadline
+            if done % cfg.train.checkpoint_every == 0 or stop:
+                write(*pending)
+                pending = None
+                checkpoint(done)
+            if stop:
+                break
+        if pending is not None:
+            write(*pending)
+    finally:
+        bar.close()
+        checkpointer.close()
+        logger.close()
+
+    session_s = time.time() - session_t0
+    steady = rates[1:] if len(rates) > 1 else rates
+    summary = {
+        "iterations": [start, done],
+        "device": f"{jax.devices()[0].device_kind} ({jax.default_backend()})",
+        "compile_s": round(compile_s, 2),
+        "session_s": round(session_s, 2),
+        "steps_per_s_median": float(np.median(steady)) if steady else None,
+        "mean_return": last_row.get("mean_return"),
+        "finished": done >= num_iterations,
+    }
+    summary_path = out_dir / "summary.json"
+    sessions = json.loads(summary_path.read_text()) if summary_path.exists() else []
+    tmp = summary_path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(sessions + [summary], indent=2) + "\n")
+    tmp.replace(summary_path)
+    curve = plot_curve(out_dir)
+    ret = summary["mean_return"]
+    ret_text = "n/a" if ret is None or (isinstance(ret, float) and math.isnan(ret)) else f"{ret:.2f}"
+    out(f"{'done' if summary['finished'] else 'stopped'}: {done}/{num_iterations} iterations, "
+        f"{done * ppo.batch_size:,} env steps; mean return {ret_text}; "
+        f"{summary['steps_per_s_median'] or 0:,.0f} steps/s; this session {session_s:.1f} s; curve {curve}")
+    return summary
 
 
 def main(argv: list[str] | None = None) -> int:
-    from mmjax.template import build_template
-    from unimals.robot import load_robot_dir
-
-    robots_dir = Path(__file__).resolve().parents[1] / "unimals" / "data" / "train"
-    robots = load_robot_dir(robots_dir)
-    summary = build_template(robots).summary()
-    print(f"loaded {len(robots)} bundled robots from {robots_dir}; padded template: "
-          f"{summary['template_bodies']} bodies, {summary['template_dofs']} hinge dofs, "
-          f"{summary['contact_pairs']} contact pairs")
-    print("training arrives with the trainer issue (PPO + Transformer); nothing is trained yet.")
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        cli = parse_args(argv)
+        validate(cli.config)
+        run(cli.config, resume=bool(cli.resume), stop_after=cli.stop_after, time_limit_min=cli.time_limit_min)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     return 0
 
 

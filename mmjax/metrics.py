@@ -1,0 +1,231 @@
+"""Per-iteration metrics of a training run: `metrics.csv`, TensorBoard events, `curve.png`.
+
+`MetricsLogger.log(row)` appends one row per iteration (flat dict of numbers; per-robot arrays
+become columns `robot_return/K`, ...) to OUT/metrics.csv, flushed at once, and writes the
+scalars to OUT/tb. On resume `truncate_after(iteration)` drops the rows a killed run wrote after
+its last checkpoint, and TensorBoard is told to purge them too, so a resumed run's files read as
+one uninterrupted run.
+
+    python -m mmjax.metrics plot OUT      # (re)draws OUT/curve.png from OUT/metrics.csv
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import sys
+import warnings
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+# Columns that depend on wall-clock time: everything else is reproducible exactly on CPU.
+TIMING_COLUMNS = ("time_s", "steps_per_s", "iteration_s")
+
+# Per-robot arrays of the iteration's metrics and their CSV column prefixes.
+PER_ROBOT = {
+    "robot_return": "return",
+    "robot_length": "length",
+    "robot_episodes": "episodes",
+    "robot_probs": "prob",
+}
+
+# The scalars sent to TensorBoard, grouped by tag prefix.
+TB_GROUPS = {
+    "return": ("mean_return", "median_return", "episode_return_mean", "episode_return_median"),
+    "episode": ("mean_episode_length", "episode_length_mean", "episodes", "terminated_fraction"),
+    "loss": ("loss", "policy_loss", "value_loss", "entropy"),
+    "ppo": ("approx_kl", "clip_fraction", "learning_rate", "explained_variance", "gradient_steps",
+            "early_stopped", "first_step_approx_kl", "value_mean", "step_reward_mean"),
+    "perf": ("steps_per_s", "iteration_s"),
+}
+
+
+# Leading CSV columns, in this order; the other scalars follow alphabetically, then per robot.
+FIRST_COLUMNS = (
+    "mean_return", "median_return", "mean_episode_length", "episode_return_mean",
+    "episode_return_median", "episode_length_mean", "episodes", "terminated_fraction",
+    "robots_with_episodes", "step_reward_mean", "loss", "policy_loss", "value_loss", "entropy",
+    "approx_kl", "clip_fraction", "learning_rate", "explained_variance", "gradient_steps",
+    "early_stopped",
+)
+
+
+def flatten_metrics(metrics: Mapping[str, Any], robot_names: list[str] | None = None) -> dict[str, float]:
+    """Device-fetched metrics (numpy scalars and (K,) arrays) as one flat row of floats."""
+    row: dict[str, float] = {}
+    names = [n for n in FIRST_COLUMNS if n in metrics]
+    names += sorted(n for n in metrics if n not in FIRST_COLUMNS and n not in PER_ROBOT)
+    names += [n for n in PER_ROBOT if n in metrics]
+    for name in names:
+        value = metrics[name]
+        value = np.asarray(value)
+        if name in PER_ROBOT:
+            prefix = PER_ROBOT[name]
+            for k, v in enumerate(value.reshape(-1)):
+                label = robot_names[k] if robot_names else str(k)
+                row[f"{prefix}/{label}"] = float(v)
+        elif value.ndim == 0:
+            row[name] = value.item() if value.dtype.kind in "iub" else float(value)
+        # other arrays are not logged
+    return row
+
+
+def _format(v) -> str:
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else repr(v)
+    return str(int(v)) if isinstance(v, (bool, np.bool_)) else str(v)
+
+
+def read_csv(path: str | Path) -> tuple[list[str], list[dict[str, float]]]:
+    """Header and rows (as floats) of a metrics CSV; incomplete or unparsable lines (a killed
+    writer's last line) are skipped."""
+    path = Path(path)
+    if not path.exists():
+        return [], []
+    with open(path, newline="") as f:
+        reader = csv.reader(f)
+        try:
+            header = next(reader)
+        except StopIteration:
+            return [], []
+        rows = []
+        for line in reader:
+            if len(line) != len(header):
+                continue
+            try:
+                rows.append({h: float(v) for h, v in zip(header, line)})
+            except ValueError:
+                continue
+    return header, rows
+
+
+class MetricsLogger:
+    """Appends rows to OUT/metrics.csv and scalars to OUT/tb (tensorboardX, optional)."""
+
+    def __init__(self, out_dir: str | Path, tensorboard: bool = True, purge_step: int | None = None):
+        self.out_dir = Path(out_dir)
+        self.csv_path = self.out_dir / "metrics.csv"
+        self.header: list[str] | None = None
+        existing, _ = read_csv(self.csv_path)
+        if existing:
+            self.header = existing
+        self._file = None
+        self.tb = None
+        if tensorboard:
+            try:
+                from tensorboardX import SummaryWriter
+            except ImportError:
+                warnings.warn("tensorboardX is not installed: no TensorBoard events (pip install tensorboardX)")
+            else:
+                self.tb = SummaryWriter(str(self.out_dir / "tb"), purge_step=purge_step, flush_secs=30)
+
+    def truncate_after(self, iteration: int) -> None:
+        """Keep only the rows of iterations <= `iteration` (rewritten atomically)."""
+        header, rows = read_csv(self.csv_path)
+        if not header:
+            return
+        keep = [r for r in rows if r["iteration"] <= iteration]
+        tmp = self.csv_path.with_suffix(".csv.tmp")
+        with open(tmp, "w", newline="") as f:
+            writer = csv.writer(f)
+            writer.writerow(header)
+            for r in keep:
+                writer.writerow([_format(_intify(h, r[h])) for h in header])
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, self.csv_path)
+        self.header = header
+
+    def log(self, row: dict[str, float]) -> None:
+        if self._file is None:
+            new = self.header is None
+            if new:
+                self.header = list(row)
+            self._file = open(self.csv_path, "a", newline="")
+            self._writer = csv.writer(self._file)
+            if new:
+                self._writer.writerow(self.header)
+        missing = set(row) - set(self.header)
+        if missing:
+            raise ValueError(f"metrics columns not in {self.csv_path}'s header: {sorted(missing)[:5]}")
+        self._writer.writerow([_format(row.get(h, float("nan"))) for h in self.header])
+        self._file.flush()
+        if self.tb is not None:
+            step = int(row["iteration"])
+            for group, names in TB_GROUPS.items():
+                for name in names:
+                    v = row.get(name)
+                    if v is not None and not (isinstance(v, float) and math.isnan(v)):
+                        self.tb.add_scalar(f"{group}/{name}", v, step)
+
+    def flush(self) -> None:
+        if self._file is not None:
+            self._file.flush()
+        if self.tb is not None:
+            self.tb.flush()
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+        if self.tb is not None:
+            self.tb.close()
+            self.tb = None
+
+
+_INT_COLUMNS = ("iteration", "env_steps", "episodes", "gradient_steps", "early_stopped", "robots_with_episodes")
+
+
+def _intify(name: str, v: float):
+    if (name in _INT_COLUMNS or name.startswith("episodes/")) and not math.isnan(v):
+        return int(v)
+    return v
+
+
+def plot_curve(out_dir: str | Path, path: str | Path | None = None) -> Path:
+    """Learning curve from OUT/metrics.csv: mean return over robots (each robot's last 10
+    episodes) and this iteration's episode returns against env steps; mean episode length."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir = Path(out_dir)
+    path = Path(path) if path else out_dir / "curve.png"
+    _, rows = read_csv(out_dir / "metrics.csv")
+    col = lambda name: np.array([r.get(name, np.nan) for r in rows], float)
+    steps = col("env_steps")
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    ax1.plot(steps, col("mean_return"), label="mean over robots (last 10 episodes each)")
+    ax1.plot(steps, col("median_return"), label="median over robots", alpha=0.7)
+    ax1.plot(steps, col("episode_return_mean"), label="episodes finished this iteration", alpha=0.4)
+    ax1.set_xlabel("env steps")
+    ax1.set_ylabel("episode return")
+    ax1.legend(fontsize=8)
+    ax1.grid(alpha=0.3)
+    ax2.plot(steps, col("mean_episode_length"), label="mean over robots (last 10 episodes each)")
+    ax2.set_xlabel("env steps")
+    ax2.set_ylabel("episode length")
+    ax2.legend(fontsize=8)
+    ax2.grid(alpha=0.3)
+    fig.suptitle(out_dir.name)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) != 2 or argv[0] != "plot":
+        print("usage: python -m mmjax.metrics plot OUT_DIR", file=sys.stderr)
+        return 2
+    print(plot_curve(argv[1]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

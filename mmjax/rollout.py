@@ -1,0 +1,322 @@
+"""The trainer's on-device PPO iteration over the env interface of `mmjax.envs`.
+
+One jitted function per iteration, `(carry) -> (carry, metrics)`, that does everything on device
+(`metamorph_reference.md` §6.2): a `lax.scan` rollout of T steps over the N envs (normalise
+tokens with the running statistics, `act`, `env.step` with auto-reset drawing the next robot
+from the balancing probabilities, critic value of the final in-episode observation for
+time-limit bootstrapping, statistics update), return-based reward scaling, the PPO update
+(GAE, epochs x minibatches), the balancing update with the iteration's completed episodes, and
+the iteration's metrics. `mmjax.testing` holds the same loop over its toy env for the core's
+unit tests; this module is the trainer's version over the real interface:
+
+    env.reset(key, robot_probs) -> state
+    env.step(state, actions, robot_probs) -> state      # auto-reset where done
+    state.obs / state.final_obs: tokens (N, L, F), obs_padding_mask (N, L),
+                                 act_padding_mask (N, 2L), hfield (N, H)
+    state.reward (raw), terminated, truncated, robot_idx, key,
+    state.info['episode_return' | 'episode_length' | 'episode_robot'] valid on done steps
+
+`TrainCarry` is the whole training state; checkpointing it (`mmjax.checkpoint`) and running the
+same compiled iteration again continues a run exactly.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from mmjax.config import Config
+from mmjax.model import ActorCritic
+from mmjax.ppo import (
+    BalanceState,
+    PolicyFns,
+    RewardScaler,
+    Rollout,
+    RunningStats,
+    TrainState,
+    init_balance_state,
+    init_obs_stats,
+    init_reward_scaler,
+    init_train_state,
+    make_optimizer,
+    make_policy_fns,
+    make_update_fn,
+    normalize,
+    scale_rewards,
+    update_balance,
+    update_obs_stats,
+)
+
+# info entries of the env read where an episode ended; its other boolean entries (fell, edge,
+# timeout, nan_reset, terrain_reused, ...) are counted per iteration as metrics info_<name>.
+EPISODE_KEYS = ("episode_return", "episode_length", "episode_robot")
+EPISODE_WINDOW = 10  # per-robot statistics over the last 10 episodes, as the reference logs (§10)
+
+# --------------------------------------------------------------------------------------------
+# Per-robot windows of the last W completed episodes (logging only)
+# --------------------------------------------------------------------------------------------
+
+
+@struct.dataclass
+class EpisodeStats:
+    returns: jax.Array  # (K, W) raw returns of each robot's last W completed episodes
+    lengths: jax.Array  # (K, W)
+    count: jax.Array  # (K,) int32 episodes completed so far (all iterations)
+
+
+def init_episode_stats(num_robots: int, window: int = EPISODE_WINDOW) -> EpisodeStats:
+    return EpisodeStats(
+        returns=jnp.zeros((num_robots, window), jnp.float32),
+        lengths=jnp.zeros((num_robots, window), jnp.float32),
+        count=jnp.zeros((num_robots,), jnp.int32),
+    )
+
+
+def update_episode_stats(stats: EpisodeStats, robot_ids, returns, lengths, done) -> EpisodeStats:
+    """Write the completed episodes (any shape, read where `done`) into each robot's ring
+    buffer in (step, env) order: of a robot's n new episodes only the last W are written, so
+    the scatter positions are distinct."""
+    num_robots, window = stats.returns.shape
+    done = done.reshape(-1).astype(bool)
+    segment = jnp.where(done, robot_ids.reshape(-1), num_robots)
+    order = jnp.argsort(segment, stable=True)
+    segment = segment[order]
+    returns = returns.reshape(-1)[order].astype(jnp.float32)
+    lengths = lengths.reshape(-1)[order].astype(jnp.float32)
+    rank = jnp.arange(segment.shape[0]) - jnp.searchsorted(segment, segment, side="left")
+    real = segment < num_robots
+    new = jax.ops.segment_sum(real.astype(jnp.int32), segment, num_segments=num_robots + 1)[:num_robots]
+    new_of = jnp.append(new, 0)[segment]
+    count_of = jnp.append(stats.count, 0)[segment]
+    write = real & (rank >= new_of - window)
+    slot = (count_of + rank) % window
+    row = jnp.where(write, segment, num_robots)  # out of bounds -> dropped
+    return EpisodeStats(
+        returns=stats.returns.at[row, slot].set(returns, mode="drop"),
+        lengths=stats.lengths.at[row, slot].set(lengths, mode="drop"),
+        count=stats.count + new,
+    )
+
+
+def window_means(stats: EpisodeStats):
+    """(K,) mean return and length over each robot's window; NaN for robots without episodes."""
+    window = stats.returns.shape[1]
+    filled = jnp.minimum(stats.count, window)
+    valid = jnp.arange(window)[None, :] < filled[:, None]
+    denom = jnp.where(filled > 0, filled, 1).astype(jnp.float32)
+    mean = lambda x: jnp.where(filled > 0, jnp.sum(jnp.where(valid, x, 0.0), 1) / denom, jnp.nan)
+    return mean(stats.returns), mean(stats.lengths)
+
+
+# --------------------------------------------------------------------------------------------
+# Carry, rollout, iteration
+# --------------------------------------------------------------------------------------------
+
+
+@struct.dataclass
+class TrainCarry:
+    """Everything one training iteration reads and writes (and a checkpoint holds)."""
+
+    train: TrainState
+    env: Any  # the env's EnvState
+    obs_stats: RunningStats
+    reward_scaler: RewardScaler
+    balance: BalanceState
+    episodes: EpisodeStats
+    key: jax.Array
+
+
+def _hfield(model_cfg, obs):
+    return obs.hfield if model_cfg.uses_hfield else None
+
+
+def init_carry(cfg: Config, env, model: ActorCritic, optimizer, key) -> TrainCarry:
+    """Parameters, optimiser, first env reset (robots drawn uniformly) and the statistics, which
+    also see the initial reset observation (§2.9). Pure; jit it."""
+    param_key, env_key, key = jax.random.split(key, 3)
+    balance = init_balance_state(env.num_robots)
+    env_state = env.reset(env_key, balance.probs)
+    obs_stats = update_obs_stats(
+        init_obs_stats(cfg.model),
+        env_state.obs.tokens,
+        env_state.obs.obs_padding_mask,
+        cfg.fidelity.obs_norm_ignores_padding,
+    )
+    return TrainCarry(
+        train=init_train_state(model, optimizer, param_key),
+        env=env_state,
+        obs_stats=obs_stats,
+        reward_scaler=init_reward_scaler(env.num_envs),
+        balance=balance,
+        episodes=init_episode_stats(env.num_robots),
+        key=key,
+    )
+
+
+def collect_rollout(cfg: Config, env, policy: PolicyFns, carry: TrainCarry):
+    """T steps over N envs with auto-reset. Returns (carry, rollout with raw rewards, episodes)
+    where episodes = dict of (T, N) arrays robot, ret, length, done, terminated, and counters
+    (the iteration's count of each boolean info entry of the env)."""
+    ppo, fidelity, mcfg = cfg.ppo, cfg.fidelity, cfg.model
+    params = carry.train.params
+    robot_probs = carry.balance.probs
+    norm = lambda s, x: normalize(s, x, ppo.obs_clip, ppo.norm_eps)
+
+    def step_fn(c, _):
+        env_state, obs_stats, key = c
+        key, act_key, value_key = jax.random.split(key, 3)
+        obs = env_state.obs
+        tokens = norm(obs_stats, obs.tokens)
+        out = policy.act(params, tokens, obs.obs_padding_mask, obs.act_padding_mask, _hfield(mcfg, obs), act_key)
+        env_state = env.step(env_state, out.actions, robot_probs)
+        if fidelity.bootstrap_time_limit:
+            final = env_state.final_obs
+            truncation_values = policy.value(
+                params, norm(obs_stats, final.tokens), final.obs_padding_mask, _hfield(mcfg, final), value_key
+            )
+        else:
+            truncation_values = None
+        nxt = env_state.obs
+        obs_stats = update_obs_stats(
+            obs_stats, nxt.tokens, nxt.obs_padding_mask, fidelity.obs_norm_ignores_padding
+        )
+        info = env_state.info
+        counters = {
+            name: jnp.sum(v.astype(jnp.int32))
+            for name, v in info.items()
+            if name not in EPISODE_KEYS and jnp.asarray(v).dtype == jnp.bool_
+        }
+        transition = dict(
+            tokens=tokens,
+            obs_padding_mask=obs.obs_padding_mask,
+            act_padding_mask=obs.act_padding_mask,
+            hfield=_hfield(mcfg, obs),
+            actions=out.actions,
+            log_probs=out.log_probs,
+            values=out.values,
+            rewards=env_state.reward,
+            terminated=env_state.terminated,
+            truncated=env_state.truncated,
+            truncation_values=truncation_values,
+            dropout_keys=out.dropout_keys,
+            episode_robot=info["episode_robot"],
+            episode_return=info["episode_return"],
+            episode_length=info["episode_length"],
+            counters=counters,
+        )
+        return (env_state, obs_stats, key), transition
+
+    key, last_key, loop_key = jax.random.split(carry.key, 3)
+    (env_state, obs_stats, _), tr = jax.lax.scan(
+        step_fn, (carry.env, carry.obs_stats, loop_key), None, length=ppo.rollout_steps
+    )
+    last = env_state.obs
+    last_values = policy.value(params, norm(obs_stats, last.tokens), last.obs_padding_mask, _hfield(mcfg, last), last_key)
+    rollout = Rollout(
+        tokens=tr["tokens"],
+        obs_padding_mask=tr["obs_padding_mask"],
+        act_padding_mask=tr["act_padding_mask"],
+        hfield=tr["hfield"],
+        actions=tr["actions"],
+        log_probs=tr["log_probs"],
+        values=tr["values"],
+        rewards=tr["rewards"],
+        terminated=tr["terminated"],
+        truncated=tr["truncated"],
+        truncation_values=tr["truncation_values"],
+        last_values=last_values,
+        dropout_keys=tr["dropout_keys"],
+    )
+    episodes = dict(
+        robot=tr["episode_robot"],
+        ret=tr["episode_return"],
+        length=tr["episode_length"],
+        done=tr["terminated"] | tr["truncated"],
+        terminated=tr["terminated"],
+        counters={name: jnp.sum(v) for name, v in tr["counters"].items()},
+    )
+    return carry.replace(env=env_state, obs_stats=obs_stats, key=key), rollout, episodes
+
+
+def _masked_mean(x, mask):
+    n = jnp.sum(mask)
+    return jnp.where(n > 0, jnp.sum(jnp.where(mask, x, 0.0)) / jnp.maximum(n, 1), jnp.nan)
+
+
+def episode_metrics(episodes, stats: EpisodeStats):
+    done = episodes["done"]
+    ret = episodes["ret"].astype(jnp.float32)
+    robot_return, robot_length = window_means(stats)
+    return dict(
+        # Headline figure: mean over robots of each robot's last-10-episode mean return (robots
+        # with no finished episode yet are left out).
+        mean_return=jnp.nanmean(robot_return),
+        median_return=jnp.nanmedian(robot_return),
+        mean_episode_length=jnp.nanmean(robot_length),
+        # The episodes that finished in this iteration.
+        episodes=jnp.sum(done).astype(jnp.int32),
+        episode_return_mean=_masked_mean(ret, done),
+        episode_return_median=jnp.nanmedian(jnp.where(done, ret, jnp.nan)),
+        episode_length_mean=_masked_mean(episodes["length"].astype(jnp.float32), done),
+        terminated_fraction=_masked_mean(episodes["terminated"].astype(jnp.float32), done),
+        robots_with_episodes=jnp.sum(stats.count > 0).astype(jnp.int32),
+        robot_return=robot_return,
+        robot_length=robot_length,
+        robot_episodes=stats.count,
+        **{f"info_{name}": count for name, count in episodes["counters"].items()},
+    )
+
+
+def make_iteration(cfg: Config, env, model: ActorCritic):
+    """Returns (optimizer, policy, init, iteration): init(key) -> TrainCarry and
+    iteration(carry) -> (carry, metrics), both pure; jit them. Metrics are device scalars plus
+    (K,) arrays robot_probs / robot_return / robot_length / robot_episodes."""
+    optimizer = make_optimizer(cfg.ppo)
+    policy = make_policy_fns(model)
+    update = make_update_fn(model, optimizer, cfg.ppo, cfg.fidelity)
+
+    def init(key):
+        return init_carry(cfg, env, model, optimizer, key)
+
+    def iteration(carry: TrainCarry):
+        carry, rollout, episodes = collect_rollout(cfg, env, policy, carry)
+        raw_reward = rollout.rewards.mean()
+        if cfg.ppo.normalize_rewards:
+            scaler, scaled = scale_rewards(
+                carry.reward_scaler,
+                rollout.rewards,
+                rollout.terminated | rollout.truncated,
+                cfg.ppo.gamma,
+                cfg.ppo.reward_clip,
+                cfg.ppo.norm_eps,
+            )
+            carry = carry.replace(reward_scaler=scaler)
+            rollout = rollout.replace(rewards=scaled)
+        key, update_key = jax.random.split(carry.key)
+        it = carry.train.iteration
+        train, metrics = update(carry.train, rollout, update_key)
+        balance = update_balance(
+            carry.balance,
+            episodes["robot"],
+            episodes["length"],
+            episodes["done"],
+            it,
+            cfg.balance,
+            cfg.fidelity.balancing_without_lag,
+        )
+        stats = update_episode_stats(
+            carry.episodes, episodes["robot"], episodes["ret"], episodes["length"], episodes["done"]
+        )
+        metrics = dict(
+            metrics,
+            **episode_metrics(episodes, stats),
+            step_reward_mean=raw_reward,
+            robot_probs=balance.probs,
+        )
+        carry = carry.replace(train=train, balance=balance, episodes=stats, key=key)
+        return carry, metrics
+
+    return optimizer, policy, init, iteration

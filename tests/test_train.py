@@ -1,0 +1,275 @@
+"""The trainer (`python -m mmjax.train`): CLI and presets, output layout, exact resume, a killed
+run resuming. CPU, on the stand-in env (`--task toy`, no physics), except the one slow test on
+the real MJX env."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mmjax import config as C
+from mmjax import train
+from mmjax.checkpoint import Checkpointer
+from mmjax.metrics import TIMING_COLUMNS, MetricsLogger, read_csv
+from mmjax.rollout import init_episode_stats, update_episode_stats, window_means
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def tiny(out: Path, iterations: int = 6, **train_fields) -> C.Config:
+    """A toy-task config that compiles and runs in seconds; with a (small, all-zero) heightmap
+    input, so the terrain tasks' model path runs too."""
+    ppo = C.PPOConfig(num_envs=8, rollout_steps=8, total_env_steps=64 * iterations, epochs=2, minibatch_size=32)
+    model = C.ModelConfig(d_model=16, num_layers=1, num_heads=2, ffn_dim=32, max_limbs=5, ext_mix="late",
+                          ext_hidden_dims=(8,), decoder_dims=(8,), hfield_dim=6)
+    return C.Config(
+        model=model,
+        ppo=ppo,
+        balance=C.BalanceConfig(warmup_iters=2, seed_episodes=2),
+        train=C.TrainConfig(task="toy", out=str(out), checkpoint_every=2, progress=False, **train_fields),
+    )
+
+
+def tiny_args(out: Path, iterations: int) -> list[str]:
+    return [
+        "--task", "toy", "--out", str(out), "--envs", "8", "--ppo.rollout-steps", "8",
+        "--total-steps", str(64 * iterations), "--ppo.epochs", "2", "--ppo.minibatch-size", "32",
+        "--model.d-model", "16", "--model.num-layers", "1", "--model.ffn-dim", "32",
+        "--model.max-limbs", "5", "--balance.warmup-iters", "2", "--balance.seed-episodes", "2",
+        "--checkpoint-every", "2", "--progress", "False",
+    ]
+
+
+def reproducible(rows):
+    return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
+
+
+def same_rows(a, b):
+    a, b = reproducible(a), reproducible(b)
+    assert len(a) == len(b)
+    for ra, rb in zip(a, b):
+        assert ra.keys() == rb.keys()
+        for k in ra:
+            assert ra[k] == rb[k] or (np.isnan(ra[k]) and np.isnan(rb[k])), (ra["iteration"], k, ra[k], rb[k])
+
+
+# ------------------------------------------------------------------------------ CLI and presets
+
+
+def test_cli_presets_and_overrides():
+    cli = train.parse_args([])
+    assert cli.preset == "auto" and cli.resume == ""
+    # No GPU here: auto = smoke (a few bundled robots, tiny model); on a GPU it is the default.
+    assert cli.config == (C.default() if train.has_gpu() else C.smoke())
+    cli = train.parse_args(["--preset", "paper", "--task", "vt", "--envs", "64", "--total-steps", "1000000",
+                            "--seed", "3", "--ppo.epochs", "4", "--fidelity.bootstrap-time-limit", "False",
+                            "--robots", str(REPO / "tests" / "robots"), "--num-robots", "2", "--out", "x"])
+    cfg = cli.config
+    assert cfg.model.num_heads == 1 and cfg.ppo.entropy_coef == 0.01  # paper preset kept
+    assert (cfg.train.task, cfg.ppo.num_envs, cfg.ppo.total_env_steps, cfg.seed) == ("vt", 64, 1_000_000, 3)
+    assert cfg.ppo.epochs == 4 and not cfg.fidelity.bootstrap_time_limit
+    assert (cfg.train.num_robots, cfg.train.out) == (2, "x")
+    # --task picks the reference's heads for the task (heightmap encoder, decoder [64] on VT);
+    # explicit model flags still win.
+    assert (cfg.model.ext_mix, cfg.model.decoder_dims) == ("late", (64,))
+    assert train.parse_args(["--task", "vt", "--model.ext-mix", "none"]).config.model.ext_mix == "none"
+    assert train.parse_args(["--task", "obstacles"]).config.model.decoder_dims == (64, 64)
+    assert train.parse_args(["--preset", "reference"]).config.fidelity == C.FidelityConfig.reference()
+    assert train.parse_args(["--preset", "default", "--ppo.num-envs", "7"]).config.ppo.num_envs == 7
+    for name, preset in C.PRESETS.items():
+        cfg = preset()
+        assert C.from_dict(C.Config, json.loads(json.dumps(C.to_dict(cfg)))) == cfg, name
+        train.validate(cfg)
+
+
+def test_help_lists_the_options(capsys):
+    with pytest.raises(SystemExit) as e:
+        train.parse_args(["--help"])
+    assert e.value.code == 0
+    text = capsys.readouterr().out
+    for flag in ("--preset", "--resume", "--task", "--robots", "--total-steps", "--envs", "--seed", "--out",
+                 "--ppo.minibatch-size", "--model.num-heads"):
+        assert flag in text, flag
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--task", "swim"], "--task 'swim'"),
+        (["--ppo.minibatch-size", "100000"], "--ppo.minibatch-size 100000 is larger than"),
+        (["--envs", "0"], "--envs/--ppo.num-envs must be >= 1"),
+        (["--total-steps", "10"], "--total-steps 10 is less than one iteration"),
+        (["--model.d-model", "33"], "not divisible"),
+        (["--robots", "/no/such/folder"], "no such folder"),
+        (["--preset", "huge"], "--preset 'huge'"),
+        (["--resume", "/no/such/run"], "no config.json"),
+        (["--env.task", "vt"], "--env.task is set from --task"),
+        (["--env.frame-skip", "0"], "env: num_envs, frame_skip and episode_length must be positive"),
+    ],
+)
+def test_bad_config_value_gives_clear_error(args, message, capsys):
+    assert train.main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and message in err, err
+
+
+def test_unparsable_value_is_refused_by_the_parser(capsys):
+    with pytest.raises(SystemExit) as e:
+        train.parse_args(["--envs", "many"])
+    assert e.value.code == 2
+    assert "--envs" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------ logging pieces
+
+
+def test_episode_windows_equal_per_episode_processing():
+    rng = np.random.default_rng(0)
+    k, window = 4, 3
+    stats = init_episode_stats(k, window)
+    ref = [[] for _ in range(k)]
+    for _ in range(3):
+        robots = rng.integers(0, k, (6, 5))
+        returns = rng.normal(size=(6, 5)).astype(np.float32)
+        lengths = rng.integers(1, 9, (6, 5))
+        done = rng.random((6, 5)) < 0.4
+        stats = update_episode_stats(stats, jnp.asarray(robots), jnp.asarray(returns), jnp.asarray(lengths),
+                                     jnp.asarray(done))
+        for t in range(6):
+            for n in range(5):
+                if done[t, n]:
+                    ref[robots[t, n]].append((returns[t, n], lengths[t, n]))
+    mean_return, mean_length = map(np.asarray, window_means(stats))
+    for r in range(k):
+        last = ref[r][-window:]
+        assert int(stats.count[r]) == len(ref[r])
+        if last:
+            np.testing.assert_allclose(mean_return[r], np.mean([x[0] for x in last]), rtol=1e-6)
+            np.testing.assert_allclose(mean_length[r], np.mean([x[1] for x in last]), rtol=1e-6)
+        else:
+            assert np.isnan(mean_return[r])
+
+
+def test_metrics_csv_truncation_drops_rows_after_checkpoint_and_partial_lines(tmp_path):
+    log = MetricsLogger(tmp_path, tensorboard=False)
+    for i in range(1, 6):
+        log.log({"iteration": i, "env_steps": 10 * i, "mean_return": 0.1 * i, "episodes": 2})
+    log.close()
+    with open(tmp_path / "metrics.csv", "a") as f:
+        f.write("6,60,0.")  # a killed writer's last line
+    MetricsLogger(tmp_path, tensorboard=False).truncate_after(3)
+    header, rows = read_csv(tmp_path / "metrics.csv")
+    assert header == ["iteration", "env_steps", "mean_return", "episodes"]
+    assert [r["iteration"] for r in rows] == [1, 2, 3] and rows[2]["mean_return"] == 0.1 * 3
+
+
+# ------------------------------------------------------------------------------ runs
+
+
+def test_output_layout_and_resume_equals_uninterrupted(tmp_path):
+    n, m = 3, 3
+    full = tmp_path / "full"
+    train.run(tiny(full, n + m))
+    assert (full / "config.json").is_file() and (full / "curve.png").stat().st_size > 0
+    saved = C.load_json(full / "config.json")
+    assert saved.train.task == "toy" and saved.model.hfield_dim == 6
+    assert list((full / "tb").glob("events.out.tfevents.*"))
+    assert json.loads((full / "summary.json").read_text())[-1]["finished"]
+    ckpt = Checkpointer(full / "checkpoints")
+    assert ckpt.all_steps() == [2, 4, 6]  # every 2 iterations and the last; keep 3
+    ckpt.close()
+    _, rows = read_csv(full / "metrics.csv")
+    assert [r["iteration"] for r in rows] == list(range(1, n + m + 1))
+    for col in ("mean_return", "median_return", "episode_length_mean", "prob/toy0", "return/toy2", "loss",
+                "approx_kl", "clip_fraction", "entropy", "steps_per_s", "learning_rate"):
+        assert col in rows[0], col
+
+    split = tmp_path / "split"
+    summary = train.run(tiny(split, n + m), stop_after=n)
+    assert summary["iterations"] == [0, n] and not summary["finished"]
+    assert train.main(["--resume", str(split)]) == 0
+    _, split_rows = read_csv(split / "metrics.csv")
+    same_rows(rows, split_rows)
+    assert [s["iterations"] for s in json.loads((split / "summary.json").read_text())] == [[0, n], [n, n + m]]
+
+
+def _complete_checkpoints(out: Path) -> list[int]:
+    d = out / "checkpoints"
+    if not d.is_dir():
+        return []
+    return sorted(int(p.name) for p in d.iterdir() if p.name.isdigit() and (p / "commit_success.txt").exists())
+
+
+def test_killed_run_resumes(tmp_path):
+    """SIGKILL a run at a random moment after its first checkpoint, plant an unfinished
+    checkpoint (a save that never completed), then --resume: the run completes and its metrics
+    are those of an uninterrupted run."""
+    iterations = 30
+    out = tmp_path / "run"
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    cmd = [sys.executable, "-m", "mmjax.train", *tiny_args(out, iterations)]
+    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.time() + 240
+    while not _complete_checkpoints(out) and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+    time.sleep(np.random.default_rng().uniform(0.0, 1.0))
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    proc.stderr.close()
+    done = _complete_checkpoints(out)
+    assert done and done[-1] < iterations, done
+    # A save killed midway leaves an Orbax temporary folder; it must be ignored.
+    fake = out / "checkpoints" / f"{done[-1] + 2}.orbax-checkpoint-tmp"
+    (fake / "state").mkdir(parents=True, exist_ok=True)
+    (fake / "state" / "manifest.ocdbt").write_bytes(b"\0" * 7)
+
+    resumed = subprocess.run([sys.executable, "-m", "mmjax.train", "--resume", str(out)], cwd=tmp_path,
+                             env=env, capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert f"resumed from checkpoint {done[-1]}" in resumed.stdout
+    _, rows = read_csv(out / "metrics.csv")
+    assert [r["iteration"] for r in rows] == list(range(1, iterations + 1))
+    assert _complete_checkpoints(out)[-1] == iterations
+
+    reference = tmp_path / "reference"
+    train.run(train.parse_args(tiny_args(reference, iterations) + ["--tensorboard", "False"]).config)
+    _, ref_rows = read_csv(reference / "metrics.csv")
+    same_rows(ref_rows, rows)
+
+
+def test_resume_refuses_changed_run_fields_and_out_reuse(tmp_path, capsys):
+    out = tmp_path / "run"
+    (out).mkdir()
+    C.save_json(tiny(out), out / "config.json")
+    assert train.main(["--resume", str(out), "--ppo.epochs", "3"]) == 2
+    assert "cannot change ppo.epochs" in capsys.readouterr().err
+    assert train.main(["--task", "toy", "--out", str(out)]) == 2
+    assert "already holds a run" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------ the real env
+
+
+@pytest.mark.slow
+def test_real_env_smoke(tmp_path):
+    pytest.importorskip("mmjax.envs.core")
+    out = tmp_path / "real"
+    args = ["--preset", "smoke", "--num-robots", "2", "--envs", "4", "--ppo.rollout-steps", "16",
+            "--total-steps", str(4 * 16 * 2), "--ppo.minibatch-size", "32", "--out", str(out),
+            "--progress", "False"]
+    assert train.main(args) == 0
+    _, rows = read_csv(out / "metrics.csv")
+    assert [r["iteration"] for r in rows] == [1, 2]
+    assert np.isfinite(rows[-1]["loss"])
