@@ -58,7 +58,14 @@ def _rollout(step_fn, nu: int, num_envs: int, steps: int):
     return jax.jit(run)
 
 
+def _nonfinite(data) -> int:
+    """Envs whose qpos is not finite (a tuple of batches for the bucket variant)."""
+    batches = data if isinstance(data, tuple) else (data,)
+    return sum(int(jnp.sum(~jnp.isfinite(d.qpos).all(axis=-1))) for d in batches)
+
+
 def _time(fn, data, repeats: int):
+    """(compile s, median call s, non-finite envs) of ``fn(data, key)``."""
     t0 = time.perf_counter()
     compiled = fn.lower(data, jax.random.PRNGKey(0)).compile()
     compile_s = time.perf_counter() - t0
@@ -70,8 +77,7 @@ def _time(fn, data, repeats: int):
         out = compiled(out, jax.random.PRNGKey(2 + r))
         jax.block_until_ready(out)
         times.append(time.perf_counter() - t0)
-    bad = int(jnp.sum(~jnp.isfinite(out.qpos).all(axis=-1)))
-    return compile_s, statistics.median(times), bad
+    return compile_s, statistics.median(times), _nonfinite(out)
 
 
 def _with_solver(m: mujoco.MjModel, iterations: int | None) -> mujoco.MjModel:
@@ -146,22 +152,9 @@ def bench_buckets(robots, groups, num_envs, steps, repeats):
         (ds, key), _ = jax.lax.scan(body, (datas, key), None, length=steps)
         return ds
 
-    fn = jax.jit(run)
-    datas = tuple(p[2] for p in parts)
-    t0 = time.perf_counter()
-    compiled = fn.lower(datas, jax.random.PRNGKey(0)).compile()
-    compile_s = time.perf_counter() - t0
-    out = compiled(datas, jax.random.PRNGKey(1))
-    jax.block_until_ready(out)
-    times = []
-    for r in range(repeats):
-        t0 = time.perf_counter()
-        out = compiled(out, jax.random.PRNGKey(2 + r))
-        jax.block_until_ready(out)
-        times.append(time.perf_counter() - t0)
-    bad = sum(int(jnp.sum(~jnp.isfinite(d.qpos).all(axis=-1))) for d in out)
+    compile_s, call_s, bad = _time(jax.jit(run), tuple(p[2] for p in parts), repeats)
     sizes = [f"{t.layout.num_slots}b/{t.mj_model.npair}p" for t in templates]
-    return compile_s, statistics.median(times), bad, sum(shares), sizes
+    return compile_s, call_s, bad, sum(shares), sizes
 
 
 def torso_child_buckets(robots, g: int):
