@@ -477,7 +477,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     import jax
 
-    jax.config.update("jax_enable_x64", True)
+    with jax.enable_x64(True):  # scoped: callers in the same process keep their setting
+        return _run(args)
+
+
+def _run(args) -> int:
     from mmjax.template import TemplateError, build_template
     from unimals.robot import RobotError, load_robot_dir
 

@@ -184,8 +184,9 @@ class TemplateLayout:
     terrain: TerrainGeom | None = None  # None: the flat floor plane at ground_z
     # MJX's ``max_geom_pairs``: per collision group (sphere-capsule, capsule-capsule), only the
     # pairs whose bounding spheres are nearest are collided. The cap is the largest number of
-    # pairs one robot really has in a group; every other pair of the union involves a ghost geom
-    # 100 m away, so the nearest ``cap`` pairs always include all of the robot's own: exact.
+    # union pairs in a group whose two geoms are both real for one robot (its own pairs plus its
+    # excluded ones); every other pair involves a ghost geom 100 m away, so the nearest ``cap``
+    # pairs always include all of the robot's own: exact.
     max_geom_pairs: int | None = None
 
     @property
@@ -205,15 +206,17 @@ def make_layout(
     tree = merge_trees(robots)
     letters: list[set] = [set() for _ in range(tree.num_slots)]
     pairs: set = set()
-    cap = 0
     for robot, slots in zip(robots, tree.slot_of):
         for limb, s in zip(robot.limbs, slots):
             letters[s].update(j.axis_letter for j in limb.joints)
-        own = robot.self_collision_pairs(keep_exclusions)
-        for a, b in own:
+        for a, b in robot.self_collision_pairs(keep_exclusions):
             pairs.add(tuple(sorted((slots[a], slots[b]))))
-        with_torso = sum(1 for a, _ in own if a == 0)  # sphere-capsule group; the rest capsule-capsule
-        cap = max(cap, with_torso, len(own) - with_torso)
+    cap = 0
+    for slots in tree.slot_of:
+        real = set(slots)
+        both = [(a, b) for a, b in pairs if a in real and b in real]
+        with_torso = sum(1 for a, _ in both if a == 0)  # sphere-capsule group; the rest capsule-capsule
+        cap = max(cap, with_torso, len(both) - with_torso)
     return TemplateLayout(
         tree=tree,
         letters=tuple(tuple(x for x in LETTERS if x in ls) for ls in letters),
