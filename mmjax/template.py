@@ -24,7 +24,8 @@ Ghosts (slots or hinges that robot k does not have) do exactly nothing:
     * ghost hinges have a zero axis, so their Jacobian columns and mass-matrix coupling vanish
       and their acceleration is exactly 0 (no gear, no spring, no damping); armature 1 keeps the
       mass matrix invertible;
-    * ghost geoms are in no active contact pair, and sit 100 m above their body.
+    * ghost geoms are in no active contact pair, and sit 100 + 10 s m above their body (slot s),
+      so they are far from real geoms and from each other.
     MuJoCo's ``mj_setConst`` then recomputes the derived constants (invweights, subtree masses)
     of the neutralised model, and the solver's tolerance scale (``stat.meaninertia``) is set so
     that ``meaninertia * nv`` equals the robot's own, as if the ghosts were not there.
@@ -61,7 +62,8 @@ from unimals.robot import MAX_LIMBS, Robot
 
 PAIR_OFF_MARGIN = -1.0e3  # a pair whose distance can never fall below this never activates
 GHOST_MASS = 1e-3  # compile-time only; zeroed afterwards
-GHOST_GEOM_HEIGHT = 100.0  # m above its body
+GHOST_GEOM_HEIGHT = 100.0  # m above its body ...
+GHOST_GEOM_SPACING = 10.0  # ... plus 10 m per slot index
 LETTERS = ("x", "y")
 
 
@@ -185,8 +187,9 @@ class TemplateLayout:
     # MJX's ``max_geom_pairs``: per collision group (sphere-capsule, capsule-capsule), only the
     # pairs whose bounding spheres are nearest are collided. The cap is the largest number of
     # union pairs in a group whose two geoms are both real for one robot (its own pairs plus its
-    # excluded ones); every other pair involves a ghost geom 100 m away, so the nearest ``cap``
-    # pairs always include all of the robot's own: exact.
+    # excluded ones); every other pair involves a ghost geom at least ~7 m from its partner
+    # (ghosts sit 100 + 10 s m above their bodies), farther than any two geoms of one robot,
+    # so the nearest ``cap`` pairs always include all of the robot's own: exact.
     max_geom_pairs: int | None = None
 
     @property
@@ -276,8 +279,10 @@ def template_mjcf(layout: TemplateLayout, robot: Robot | None, slots: Sequence[i
             pos = np.array([0.0, 0.0, layout.ground_z + 1.0]) if s == 0 else np.zeros(3)
             quat = np.array([1.0, 0.0, 0.0, 0.0])
             inertial = f'<inertial pos="0 0 0" mass="{GHOST_MASS}" diaginertia="1e-6 1e-6 1e-6"/>'
-            # far above everything, so distance-based contact culling never picks a ghost
-            gsize, gpos, gquat = (0.01, 0.01, 0.0), (0.0, 0.0, GHOST_GEOM_HEIGHT), (1, 0, 0, 0)
+            # far above everything and 10 m apart per slot (so also from each other), so
+            # distance-based pair culling (max_geom_pairs) never prefers a ghost pair
+            gpos = (0.0, 0.0, GHOST_GEOM_HEIGHT + GHOST_GEOM_SPACING * s)
+            gsize, gquat = (0.01, 0.01, 0.0), (1, 0, 0, 0)
         lines.append(f'{pad}<body name="s{s}" pos="{_f(pos)}" quat="{_f(quat)}">')
         lines.append(f"{pad}  {inertial}")
         if s == 0:
