@@ -593,3 +593,29 @@ def update_balance(
 def draw_robots(key, probs, shape):
     """Robot indices for resetting envs, i.i.d. from the balancing probabilities."""
     return jax.random.categorical(key, jnp.log(probs), shape=shape)
+
+
+def learn_from_rollout(cfg, update, train: TrainState, reward_scaler: RewardScaler, balance: BalanceState,
+                       rollout: Rollout, episode_robot, episode_length, episode_done, key):
+    """What an iteration does after collecting a rollout, shared by the trainer and the toy env:
+    return-based reward scaling (if on), the PPO update, and the balancing update with the
+    finished episodes. Returns (train, reward_scaler, balance, key, metrics); metrics include
+    ``raw_reward`` (mean unscaled step reward)."""
+    raw_reward = rollout.rewards.mean()
+    if cfg.ppo.normalize_rewards:
+        reward_scaler, scaled = scale_rewards(
+            reward_scaler,
+            rollout.rewards,
+            rollout.terminated | rollout.truncated,
+            cfg.ppo.gamma,
+            cfg.ppo.reward_clip,
+            cfg.ppo.norm_eps,
+        )
+        rollout = rollout.replace(rewards=scaled)
+    key, update_key = jax.random.split(key)
+    it = train.iteration
+    train, metrics = update(train, rollout, update_key)
+    balance = update_balance(
+        balance, episode_robot, episode_length, episode_done, it, cfg.balance, cfg.fidelity.balancing_without_lag
+    )
+    return train, reward_scaler, balance, key, dict(metrics, raw_reward=raw_reward)

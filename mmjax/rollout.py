@@ -31,6 +31,7 @@ from flax import struct
 from mmjax.config import Config
 from mmjax.model import ActorCritic
 from mmjax.ppo import (
+    learn_from_rollout,
     BalanceState,
     PolicyFns,
     RewardScaler,
@@ -45,8 +46,6 @@ from mmjax.ppo import (
     make_policy_fns,
     make_update_fn,
     normalize,
-    scale_rewards,
-    update_balance,
     update_obs_stats,
 )
 
@@ -283,30 +282,11 @@ def make_iteration(cfg: Config, env, model: ActorCritic):
 
     def iteration(carry: TrainCarry):
         carry, rollout, episodes = collect_rollout(cfg, env, policy, carry)
-        raw_reward = rollout.rewards.mean()
-        if cfg.ppo.normalize_rewards:
-            scaler, scaled = scale_rewards(
-                carry.reward_scaler,
-                rollout.rewards,
-                rollout.terminated | rollout.truncated,
-                cfg.ppo.gamma,
-                cfg.ppo.reward_clip,
-                cfg.ppo.norm_eps,
-            )
-            carry = carry.replace(reward_scaler=scaler)
-            rollout = rollout.replace(rewards=scaled)
-        key, update_key = jax.random.split(carry.key)
-        it = carry.train.iteration
-        train, metrics = update(carry.train, rollout, update_key)
-        balance = update_balance(
-            carry.balance,
-            episodes["robot"],
-            episodes["length"],
-            episodes["done"],
-            it,
-            cfg.balance,
-            cfg.fidelity.balancing_without_lag,
+        train, scaler, balance, key, metrics = learn_from_rollout(
+            cfg, update, carry.train, carry.reward_scaler, carry.balance, rollout,
+            episodes["robot"], episodes["length"], episodes["done"], carry.key,
         )
+        raw_reward = metrics.pop("raw_reward")
         stats = update_episode_stats(
             carry.episodes, episodes["robot"], episodes["ret"], episodes["length"], episodes["done"]
         )
@@ -316,7 +296,7 @@ def make_iteration(cfg: Config, env, model: ActorCritic):
             step_reward_mean=raw_reward,
             robot_probs=balance.probs,
         )
-        carry = carry.replace(train=train, balance=balance, episodes=stats, key=key)
+        carry = carry.replace(train=train, reward_scaler=scaler, balance=balance, episodes=stats, key=key)
         return carry, metrics
 
     return optimizer, policy, init, iteration

@@ -22,6 +22,7 @@ from flax import struct
 from mmjax.config import Config
 from mmjax.model import ActorCritic
 from mmjax.ppo import (
+    learn_from_rollout,
     BalanceState,
     PolicyFns,
     RewardScaler,
@@ -37,8 +38,6 @@ from mmjax.ppo import (
     make_policy_fns,
     make_update_fn,
     normalize,
-    scale_rewards,
-    update_balance,
     update_obs_stats,
 )
 
@@ -246,26 +245,12 @@ def make_toy_iteration(cfg: Config, env: ToyEnv, model: ActorCritic):
 
     def iteration(carry: ToyCarry):
         carry, rollout, (robots, lengths, done) = collect_rollout(cfg, env, policy, carry)
-        raw_reward = rollout.rewards.mean()
-        if cfg.ppo.normalize_rewards:
-            scaler, scaled = scale_rewards(
-                carry.reward_scaler,
-                rollout.rewards,
-                rollout.terminated | rollout.truncated,
-                cfg.ppo.gamma,
-                cfg.ppo.reward_clip,
-                cfg.ppo.norm_eps,
-            )
-            carry = carry.replace(reward_scaler=scaler)
-            rollout = rollout.replace(rewards=scaled)
-        key, update_key = jax.random.split(carry.key)
-        it = carry.train.iteration
-        train, metrics = update(carry.train, rollout, update_key)
-        balance = update_balance(
-            carry.balance, robots, lengths, done, it, cfg.balance, cfg.fidelity.balancing_without_lag
+        train, scaler, balance, key, metrics = learn_from_rollout(
+            cfg, update, carry.train, carry.reward_scaler, carry.balance, rollout, robots, lengths, done, carry.key
         )
-        metrics = dict(metrics, mean_reward=raw_reward, robot_probs=balance.probs)
-        return carry.replace(train=train, balance=balance, key=key), metrics
+        metrics["mean_reward"] = metrics.pop("raw_reward")
+        metrics["robot_probs"] = balance.probs
+        return carry.replace(train=train, reward_scaler=scaler, balance=balance, key=key), metrics
 
     return optimizer, policy, iteration
 
