@@ -8,9 +8,9 @@ Every timed piece is its own jitted program over the trainer's real carry
 (`mmjax.rollout.make_iteration`): ``env`` = T env steps with random actions; ``rollout`` =
 `collect_rollout` (policy forward, env step, truncation values, observation statistics);
 ``update`` = `learn_from_rollout` on a collected rollout (reward scaling, GAE, PPO epochs,
-balancing); ``iteration`` = the trainer's iteration. All programs are compiled first, in
-threads (XLA compiles release the GIL, so on a many-core host they overlap), then timed one at a
-time on the device: median of ``--repeats`` calls after one warm-up call. Samples per iteration
+balancing); ``iteration`` = the trainer's iteration. All programs are compiled in threads
+(XLA compiles release the GIL, so on a many-core host they overlap); each is timed, one at a
+time on the device, as soon as its compile finishes: median of ``--repeats`` calls after one warm-up call. Samples per iteration
 = N x T; steps/s = N x T / seconds.
 """
 
@@ -138,29 +138,31 @@ def main():
         c = fn.lower(*a).compile()
         return name, c, a, samples, time.perf_counter() - t
 
+    # time each program as soon as its compile finishes (one at a time on the device, under the
+    # bench lock), so a call cut short still reports what it measured
     t0 = time.perf_counter()
-    with cf.ThreadPoolExecutor(args.threads) as ex:
-        compiled = list(ex.map(compile_one, progs))
-    print(f"compiled all in {time.perf_counter() - t0:.1f} s wall", flush=True)
-
     rows = []
-    for name, c, a, samples, compile_s in compiled:
-        with timing_lock():
-            jax.block_until_ready(c(*a))
-            times = []
-            for _ in range(args.repeats):
-                t = time.perf_counter()
+    with cf.ThreadPoolExecutor(args.threads) as ex:
+        for fut in cf.as_completed([ex.submit(compile_one, p) for p in progs]):
+            name, c, a, samples, compile_s = fut.result()
+            with timing_lock():
                 jax.block_until_ready(c(*a))
-                times.append(time.perf_counter() - t)
+                times = []
+                for _ in range(args.repeats):
+                    t = time.perf_counter()
+                    jax.block_until_ready(c(*a))
+                    times.append(time.perf_counter() - t)
             s = statistics.median(times)
             rows.append(dict(name=name, seconds=s, steps_per_s=samples / s, compile_s=compile_s))
-            print(f"  {name:>34}: {s:8.3f} s  {samples / s:12,.0f} steps/s  (compile {compile_s:6.1f} s)", flush=True)
+            print(f"  {name:>34}: {s:8.3f} s  {samples / s:12,.0f} steps/s  (compile {compile_s:6.1f} s, "
+                  f"at {time.perf_counter() - t0:6.1f} s)", flush=True)
+            if args.json:
+                Path(args.json).write_text(json.dumps(rows, indent=2))
+            del c
     print("\n| program | s per call | steps/s | compile s (concurrent) |")
     print("| --- | --- | --- | --- |")
     for r in rows:
         print(f"| {r['name']} | {r['seconds']:.3f} | {r['steps_per_s']:,.0f} | {r['compile_s']:.1f} |")
-    if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=2))
 
 
 if __name__ == "__main__":
