@@ -28,6 +28,7 @@ is the mean of that column over its last ``--final-fraction`` of iterations (at 
 from __future__ import annotations
 
 import argparse
+import concurrent.futures as cf
 import csv
 import json
 import math
@@ -72,13 +73,18 @@ def launch(args: list[str], in_subprocess: bool) -> int:
 
 
 def run_sweep(variants: list[str], seeds: list[int], out: Path, common: list[str],
-              in_subprocess: bool = False, log=print) -> list[Path]:
-    """Train every (variant, seed) not finished yet; returns the run folders."""
+              in_subprocess: bool = False, log=print, parallel: int = 1) -> list[Path]:
+    """Train every (variant, seed) not finished yet; returns the run folders. With parallel > 1,
+    up to that many runs at once, each in its own process logging to OUT/VARIANT/seed_S.log
+    (on one GPU their compiles overlap on the host's cores and the device is shared, so compare
+    their curves by env steps, not by wall time)."""
     unknown = [v for v in variants if v not in VARIANTS]
     if unknown:
         raise SystemExit(f"unknown variants {unknown}; choose from {', '.join(VARIANTS)}")
+    if parallel < 1:
+        raise SystemExit(f"--parallel must be >= 1, got {parallel}")
     out.mkdir(parents=True, exist_ok=True)
-    folders = []
+    folders, todo = [], []
     for variant in variants:
         for seed in seeds:
             path = run_dir(out, variant, seed)
@@ -89,9 +95,27 @@ def run_sweep(variants: list[str], seeds: list[int], out: Path, common: list[str
                 continue
             args = ["--resume", str(path)] if state == "partial" else train_args(common, variant, seed, path)
             log(f"[sweep] {variant} seed {seed}: python -m mmjax.train {' '.join(args)}")
+            todo.append((variant, seed, path, args))
+    if parallel == 1:
+        for variant, seed, _, args in todo:
             code = launch(args, in_subprocess)
             if code != 0:
                 raise SystemExit(f"[sweep] {variant} seed {seed} failed with exit status {code}")
+        return folders
+
+    def launch_logged(job):
+        _, _, path, args = job
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path.parent / f"{path.name}.log", "a") as f:
+            return subprocess.call([sys.executable, "-m", "mmjax.train", *args, "--progress", "False"],
+                                   cwd=REPO, stdout=f, stderr=subprocess.STDOUT)
+
+    with cf.ThreadPoolExecutor(parallel) as ex:
+        codes = list(ex.map(launch_logged, todo))
+    failed = [f"{v} seed {s} (exit {c}, log {p.parent / (p.name + '.log')})"
+              for (v, s, p, _), c in zip(todo, codes) if c != 0]
+    if failed:
+        raise SystemExit(f"[sweep] failed: {'; '.join(failed)}")
     return folders
 
 
@@ -229,6 +253,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--out", required=True, help="sweep folder: OUT/VARIANT/seed_S per run, figure and tables")
     parser.add_argument("--subprocess", action="store_true", help="each run in its own process")
+    parser.add_argument("--parallel", type=int, default=1,
+                        help="runs at once, each in its own process (one GPU: overlapping compiles)")
     parser.add_argument("--plot-only", action="store_true", help="only aggregate the runs under OUT")
     parser.add_argument("--final-fraction", type=float, default=0.1,
                         help="final return = mean over this last fraction of iterations")
@@ -237,7 +263,7 @@ def main(argv: list[str] | None = None) -> int:
     if any(a == "--out" or a.startswith("--out=") or a == "--seed" or a.startswith("--seed=") for a in common):
         parser.error("--out and --seed are set per run by the sweep; do not give them after --")
     if not args.plot_only:
-        run_sweep(args.variants, args.seeds, out, common, args.subprocess)
+        run_sweep(args.variants, args.seeds, out, common, args.subprocess, parallel=args.parallel)
     report(out, args.variants, args.final_fraction)
     return 0
 

@@ -366,13 +366,15 @@ def test_variant_trains_on_the_toy_task(tmp_path, flags):
 
 
 def test_sweep_trains_variants_over_seeds_and_reports(tmp_path):
-    """The sweep script on the toy task: the MLP over 2 seeds and the GNN over 1 (3 runs), the
-    figure and the tables; calling it again skips the finished runs."""
+    """The sweep script on the toy task: the MLP over 2 seeds and the GNN over 1 (3 runs, the GNN
+    through the parallel path: its own process and log), the figure and the tables; calling it
+    again skips the finished runs."""
     sweep = _load_sweep()
     out = tmp_path / "sweep"
     common = tiny_args()
     assert sweep.main(["--variants", "mlp", "--seeds", "0", "1", "--out", str(out), "--", *common]) == 0
-    assert sweep.main(["--variants", "gnn", "--seeds", "0", "--out", str(out), "--", *common]) == 0
+    assert sweep.main(["--variants", "gnn", "--seeds", "0", "--parallel", "2", "--out", str(out), "--", *common]) == 0
+    assert "done: 2/2 iterations" in (out / "gnn" / "seed_0.log").read_text()
     for variant, seed in [("mlp", 0), ("mlp", 1), ("gnn", 0)]:
         assert sweep.run_state(out / variant / f"seed_{seed}") == "finished"
     sweep.report(out, ["mlp", "gnn"], log=lambda *_: None)
