@@ -60,10 +60,13 @@ def main(argv=None) -> int:
     p.add_argument("--sets", nargs="*", default=[], help="more robot folders as NAME=DIR")
     p.add_argument("--no-defaults", action="store_true", help="only the --sets folders")
     p.add_argument("--with-train", action="store_true", help="also the training robots")
+    p.add_argument("--one-compile", action="store_true",
+                   help="all sets in one padded env per checkpoint (`mmjax.eval.evaluate_sets`): one "
+                        "compile instead of one per set, reset noise drawn in another layout")
     args = p.parse_args(argv)
 
     from mmjax.analysis import plot_zero_shot
-    from mmjax.eval import Evaluator, load_robots_for, make_eval_env, write_csv
+    from mmjax.eval import Evaluator, evaluate_sets, load_robots_for, make_eval_env, write_csv
     from mmjax.policy import load_policy
 
     out = Path(args.out)
@@ -90,7 +93,24 @@ def main(argv=None) -> int:
         p.error("give one --labels entry per --runs entry")
     rows = []
     (out / "per_robot").mkdir(exist_ok=True)
-    for name, folder in sets.items():
+    def record(label, name, res):
+        s = res.summary(seed=args.seed)
+        rows.append({"label": label, "set": name, "policy": s["policy"], "task": s["task"], "robots": s["robots"],
+                     "trials": s["trials"], "return_mean": s["return_mean"], "return_ci_low": s["return_ci_low"],
+                     "return_ci_high": s["return_ci_high"], "length_mean": s["length_mean"],
+                     "eval_s": s["eval_s"], "compile_s": s["compile_s"]})
+        write_csv(res.per_robot(), out / "per_robot" / f"{label}_{name}.csv")
+        print(f"{label:>16} {name:>12}: {s['return_mean']:9.2f} [{s['return_ci_low']:.2f}, "
+              f"{s['return_ci_high']:.2f}] over {s['robots']} robots x {s['trials']} "
+              f"({s['eval_s']:.1f} s + {s['compile_s']:.1f} s compile)", flush=True)
+
+    if args.one_compile:
+        for pol, label in zip(policies, labels):
+            results = evaluate_sets(pol, sets, args.task, trials=args.trials, seed=args.seed,
+                                    episode_length=args.episode_length, limit=args.limit, max_envs=args.max_envs)
+            for name, res in results.items():
+                record(label, name, res)
+    for name, folder in sets.items() if not args.one_compile else ():
         evaluators: dict = {}  # checkpoints of one architecture and env settings share one compile
         for pol, label in zip(policies, labels):
             key = (pol.config.env, pol.config.model, pol.config.ppo.obs_clip, pol.config.ppo.norm_eps)
@@ -99,16 +119,7 @@ def main(argv=None) -> int:
                 env = make_eval_env(pol, robots, args.task, min(len(robots) * args.trials, args.max_envs),
                                     args.episode_length)
                 evaluators[key] = Evaluator(pol, env)
-            res = evaluators[key](args.trials, args.seed, policy=pol)
-            s = res.summary(seed=args.seed)
-            rows.append({"label": label, "set": name, "policy": s["policy"], "task": s["task"], "robots": s["robots"],
-                         "trials": s["trials"], "return_mean": s["return_mean"], "return_ci_low": s["return_ci_low"],
-                         "return_ci_high": s["return_ci_high"], "length_mean": s["length_mean"],
-                         "eval_s": s["eval_s"], "compile_s": s["compile_s"]})
-            write_csv(res.per_robot(), out / "per_robot" / f"{label}_{name}.csv")
-            print(f"{label:>16} {name:>12}: {s['return_mean']:9.2f} [{s['return_ci_low']:.2f}, "
-                  f"{s['return_ci_high']:.2f}] over {s['robots']} robots x {s['trials']} "
-                  f"({s['eval_s']:.1f} s + {s['compile_s']:.1f} s compile)", flush=True)
+            record(label, name, evaluators[key](args.trials, args.seed, policy=pol))
     write_csv(rows, out / "zero_shot.csv")
     task = args.task or "each run's task"
     fig = plot_zero_shot(rows, labels, list(sets), out / "zero_shot.png", f"zero-shot, {task}, {args.trials} trials per robot")

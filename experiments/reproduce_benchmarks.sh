@@ -1,0 +1,92 @@
+#!/usr/bin/env bash
+# Reproduce the numbers of BENCHMARKS.md, section by section, on the machine it runs on.
+#
+#     bash experiments/reproduce_benchmarks.sh [SECTION ...]      # default: all GPU sections
+#     ROBOTS=../shared/unimals_100/train OUT=bench_out bash experiments/reproduce_benchmarks.sh profile
+#
+# Sections (each writes OUT/SECTION.log, and JSON/CSV/PNG where its script makes them):
+#   template     padding statistics of the template                      (CPU, seconds)
+#   equivalence  template vs native MuJoCo on every robot                (CPU, ~5 min per 100 robots)
+#   terrain      MJX vs MuJoCo C contacts on generated terrain, per task (CPU, minutes)
+#   env          padded 100-robot batch vs native MJX on the largest robot, 4k-64k envs
+#   scaling      env steps/s vs number of envs (1k-64k) and vs K robots (10, 100, 1000 generated)
+#   profile      where an iteration's time goes (env / rollout / update, float32 vs bfloat16,
+#                2048x40 vs 16384x5) and env-only steps/s of every task
+#   train        the default training run on the robots, TIME_MIN minutes
+#   baselines    MetaMorph vs MLP vs GNN vs NM at an equal budget of BUDGET env steps
+#   zeroshot     the trained run on the test robots and the six variant kinds
+# "all" = env scaling profile train baselines zeroshot (the accelerator sections).
+#
+# Variables: ROBOTS (training robots; default the unimals_100 benchmark files when present, else
+# the bundled robots), OUT (default bench_out), TIME_MIN (train, default 8), BUDGET (baselines,
+# default 2000000), SEEDS (baselines, default "0"), TRIALS (zeroshot, default 10), ZS_RUN (the run
+# zeroshot evaluates, default OUT/train_ft; e.g. OUT/baselines/metamorph/seed_0).
+# Timed pieces take a file lock (MMJAX_BENCH_LOCK) so that concurrent benchmark processes compile
+# together but never time together.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+OUT=${OUT:-bench_out}
+mkdir -p "$OUT"
+if [[ -z "${ROBOTS:-}" ]]; then
+  if [[ -d ../shared/unimals_100/train ]]; then ROBOTS=../shared/unimals_100/train; else ROBOTS=unimals/data/train; fi
+fi
+TIME_MIN=${TIME_MIN:-8}
+BUDGET=${BUDGET:-2000000}
+SEEDS=${SEEDS:-0}
+TRIALS=${TRIALS:-10}
+ZS_RUN=${ZS_RUN:-$OUT/train_ft}
+export MMJAX_BENCH_LOCK=${MMJAX_BENCH_LOCK:-$OUT/.bench.lock}
+export XLA_PYTHON_CLIENT_PREALLOCATE=${XLA_PYTHON_CLIENT_PREALLOCATE:-false}
+PY=${PYTHON:-python}
+sections=("$@")
+if [[ ${#sections[@]} -eq 0 || "${sections[0]}" == all ]]; then
+  sections=(env scaling profile train baselines zeroshot)
+fi
+
+run() {  # run NAME CMD...: echo the command, tee its output to OUT/NAME.log
+  local name=$1; shift
+  echo "== $name: $*" | tee "$OUT/$name.log"
+  "$@" 2>&1 | tee -a "$OUT/$name.log"
+}
+
+for section in "${sections[@]}"; do
+  case $section in
+    template) run template $PY -m mmjax.template info "$ROBOTS" ;;
+    equivalence) run equivalence $PY -m mmjax.template check "$ROBOTS" --no-float32 --rollout-steps 0 ;;
+    terrain)
+      for task in vt obstacles cylinders escape; do
+        run "terrain_$task" $PY -m mmjax.envs check-terrain --task "$task" --robots "$ROBOTS" --envs 8 --steps 40
+      done ;;
+    env)
+      run env $PY experiments/bench_env.py --robots "$ROBOTS" --envs 4096 16384 65536 --steps 20 \
+        --variants native default --json "$OUT/env.json" ;;
+    scaling)
+      run scaling_envs $PY experiments/bench_env.py --robots "$ROBOTS" --envs 1024 4096 16384 65536 \
+        --steps 20 --variants default --json "$OUT/scaling_envs.json"
+      run scaling_k10 $PY experiments/bench_env.py --robots "$ROBOTS" --limit 10 --envs 16384 --steps 20 \
+        --variants default --json "$OUT/scaling_k10.json"
+      if [[ ! -d "$OUT/generated_1000/xml" ]]; then
+        run generate_1000 $PY -m unimals.generate --n 1000 --seed 1000 --out "$OUT/generated_1000" --quiet
+      fi
+      run scaling_k1000 $PY experiments/bench_env.py --robots "$OUT/generated_1000" --envs 16384 --steps 20 \
+        --variants default --json "$OUT/scaling_k1000.json" ;;
+    profile)
+      run profile $PY experiments/profile_iteration.py --robots "$ROBOTS" --shapes 2048x40 16384x5 \
+        --dtypes float32 bfloat16 --pieces env rollout update --tasks ft vt obstacles cylinders escape \
+        --task-envs 16384 --task-steps 10 --repeats 2 --threads 16 --json "$OUT/profile.json" ;;
+    train)
+      run train $PY -m mmjax.train --robots "$ROBOTS" --out "$OUT/train_ft" --time-limit-min "$TIME_MIN" \
+        --keep-checkpoints 1 ;;
+    baselines)
+      # shellcheck disable=SC2086
+      run baselines $PY experiments/sweep_baselines.py --variants metamorph mlp gnn nm --seeds $SEEDS \
+        --parallel 4 --out "$OUT/baselines" -- --robots "$ROBOTS" --task ft --total-steps "$BUDGET" \
+        --keep-checkpoints 1 ;;
+    zeroshot)
+      run zeroshot $PY experiments/zero_shot.py --runs "$ZS_RUN" --labels MetaMorph --task ft \
+        --out "$OUT/zero_shot" --trials "$TRIALS" --per-robot 1 --with-train \
+        --train-robots "$ROBOTS" --one-compile ;;
+    *) echo "unknown section '$section' (see the header of $0)" >&2; exit 2 ;;
+  esac
+done
+echo "== done: ${sections[*]} -> $OUT"
