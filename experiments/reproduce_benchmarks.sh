@@ -19,7 +19,8 @@
 #
 # Variables: ROBOTS (training robots; default the unimals_100 benchmark files when present, else
 # the bundled robots), OUT (default bench_out), TIME_MIN (train, default 8), BUDGET (baselines,
-# default 2000000), SEEDS (baselines, default "0"), TRIALS (zeroshot, default 10), ZS_RUN (the run
+# default 2000000), SEEDS (baselines, default "0"), TRIALS (zeroshot, default 10), MAX_ENVS
+# (zeroshot: envs per batch, default 8192), ZS_RUN (the run
 # zeroshot evaluates, default OUT/train_ft; e.g. OUT/baselines/metamorph/seed_0).
 # Timed pieces take a file lock (MMJAX_BENCH_LOCK) so that concurrent benchmark processes compile
 # together but never time together.
@@ -34,6 +35,7 @@ TIME_MIN=${TIME_MIN:-8}
 BUDGET=${BUDGET:-2000000}
 SEEDS=${SEEDS:-0}
 TRIALS=${TRIALS:-10}
+MAX_ENVS=${MAX_ENVS:-8192}
 ZS_RUN=${ZS_RUN:-$OUT/train_ft}
 export MMJAX_BENCH_LOCK=${MMJAX_BENCH_LOCK:-$OUT/.bench.lock}
 export XLA_PYTHON_CLIENT_PREALLOCATE=${XLA_PYTHON_CLIENT_PREALLOCATE:-false}
@@ -85,7 +87,7 @@ for section in "${sections[@]}"; do
     zeroshot)
       run zeroshot $PY experiments/zero_shot.py --runs "$ZS_RUN" --labels MetaMorph --task ft \
         --out "$OUT/zero_shot" --trials "$TRIALS" --per-robot 1 --with-train \
-        --train-robots "$ROBOTS" --one-compile ;;
+        --train-robots "$ROBOTS" --one-compile --max-envs "$MAX_ENVS" ;;
     *) echo "unknown section '$section' (see the header of $0)" >&2; exit 2 ;;
   esac
 done
