@@ -21,7 +21,8 @@
 # the bundled robots), OUT (default bench_out), TIME_MIN (train, default 8), BUDGET (baselines,
 # default 2000000), SEEDS (baselines, default "0"), TRIALS (zeroshot, default 10), MAX_ENVS
 # (zeroshot: envs per batch, default 8192), ZS_RUN (the run
-# zeroshot evaluates, default OUT/train_ft; e.g. OUT/baselines/metamorph/seed_0).
+# zeroshot evaluates, default OUT/train_ft; e.g. OUT/baselines/metamorph/seed_0), TRAIN_FLAGS (more
+# `python -m mmjax.train` flags for train and baselines, e.g. "--model.matmul-dtype bfloat16").
 # Timed pieces take a file lock (MMJAX_BENCH_LOCK) so that concurrent benchmark processes compile
 # together but never time together.
 set -euo pipefail
@@ -35,6 +36,7 @@ TIME_MIN=${TIME_MIN:-8}
 BUDGET=${BUDGET:-2000000}
 SEEDS=${SEEDS:-0}
 TRIALS=${TRIALS:-10}
+TRAIN_FLAGS=${TRAIN_FLAGS:-}
 MAX_ENVS=${MAX_ENVS:-8192}
 ZS_RUN=${ZS_RUN:-$OUT/train_ft}
 export MMJAX_BENCH_LOCK=${MMJAX_BENCH_LOCK:-$OUT/.bench.lock}
@@ -77,13 +79,14 @@ for section in "${sections[@]}"; do
         --dtypes float32 bfloat16 --pieces env rollout update --tasks ft vt obstacles cylinders escape \
         --task-envs 16384 --task-steps 10 --repeats 2 --threads 16 --json "$OUT/profile.json" ;;
     train)
+      # shellcheck disable=SC2086
       run train $PY -m mmjax.train --robots "$ROBOTS" --out "$OUT/train_ft" --time-limit-min "$TIME_MIN" \
-        --keep-checkpoints 1 ;;
+        --keep-checkpoints 1 $TRAIN_FLAGS ;;
     baselines)
       # shellcheck disable=SC2086
       run baselines $PY experiments/sweep_baselines.py --variants metamorph mlp gnn nm --seeds $SEEDS \
         --parallel 4 --out "$OUT/baselines" -- --robots "$ROBOTS" --task ft --total-steps "$BUDGET" \
-        --keep-checkpoints 1 ;;
+        --keep-checkpoints 1 $TRAIN_FLAGS ;;
     zeroshot)
       run zeroshot $PY experiments/zero_shot.py --runs "$ZS_RUN" --labels MetaMorph --task ft \
         --out "$OUT/zero_shot" --trials "$TRIALS" --per-robot 1 --with-train \
