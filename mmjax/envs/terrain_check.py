@@ -75,10 +75,20 @@ def check(robots, task: str, *, num_envs: int = 4, steps: int = 50, seed: int = 
     terrain_geom = mujoco.mj_name2id(tpl.mj_model, mujoco.mjtObj.mjOBJ_GEOM, "terrain")
 
     lookup = jax.jit(lambda h, r, c: spec.lookup(h, r, c))
+    grid = np.linspace(-0.6, 0.6, 7)
+    square = np.stack(np.meshgrid(grid, grid, indexing="ij"), -1).reshape(-1, 2)  # 49 offsets
 
     def cell_height(h, x, y):
         r, c = spec.cell(jnp.asarray(x), jnp.asarray(y))
         return float(lookup(h, r, c))
+
+    def heights(h, x, y):
+        """Ground height at (x, y) and at the 7 x 7 points of the 1.2 m square around it, in one
+        device call (one compile: the 50 points have a fixed shape)."""
+        pts = np.concatenate([[[0.0, 0.0]], square]) + (x, y)
+        r, c = spec.cell(jnp.asarray(pts[:, 0]), jnp.asarray(pts[:, 1]))
+        z = np.asarray(lookup(h, r, c))
+        return float(z[0]), z[1:]
 
     def drop_pose(h):
         """A place away from the flat start where the ground under the robot is not flat (a
@@ -89,13 +99,12 @@ def check(robots, task: str, *, num_envs: int = 4, steps: int = 50, seed: int = 
                 x, y = radius * np.cos(phi), radius * np.sin(phi)
             else:
                 x, y = rng.uniform(5.0, 40.0), rng.uniform(-10.0, 10.0)
-            around = [cell_height(h, x + dx, y + dy) for dx in np.linspace(-0.6, 0.6, 7)
-                      for dy in np.linspace(-0.6, 0.6, 7)]
+            centre, around = heights(h, x, y)
             # the torso over the highest ground of the square, so no part falls far (a 2 m fall
             # off a block edge is an impact at 6 m/s, where the trajectories part at once)
-            if max(around) - min(around) > 0.05 and cell_height(h, x, y) >= max(around) - 0.05:
+            if around.max() - around.min() > 0.05 and centre >= around.max() - 0.05:
                 break
-        return x, y, max(around)
+        return x, y, float(around.max())
 
     def mjx_settle(m, d):
         def body(d, _):
