@@ -132,3 +132,63 @@ def load_policy(run_dir: str | Path, step: int | None = None) -> LoadedPolicy:
         raise PolicyError(f"{run}: checkpoint {step} parameters do not match the model of its config.json")
     return LoadedPolicy(config=cfg, model=model, params=params, obs_stats=obs_stats, run_dir=run, step=step, meta=meta)
 
+
+
+# --------------------------------------------------------------------------------------------
+# Exporting a policy: the small part of a run that evaluation needs
+# --------------------------------------------------------------------------------------------
+
+
+def export_policy(run_dir: str | Path, out_dir: str | Path, step: int | None = None) -> Path:
+    """Write the policy of a run (its checkpoint `step`, default the latest) as a run folder of
+    its own that `load_policy` reads like the original: config.json, the metrics and curve,
+    and one checkpoint holding only ``train/params`` and ``obs_stats`` (a full checkpoint also
+    holds the optimiser and every env's physics state, several times the size). It cannot be
+    resumed, only evaluated, rendered or fine-tuned from (``--init-from``)."""
+    import shutil
+
+    from mmjax.checkpoint import Checkpointer
+
+    run, step = resolve_checkpoint(run_dir, step)
+    out = Path(out_dir)
+    if out.resolve() == run.resolve():
+        raise PolicyError(f"export {run} into another folder than itself")
+    if (out / "checkpoints").exists():
+        raise PolicyError(f"{out} already holds checkpoints; choose a new folder")
+    _, params, obs_stats, meta, _, _ = read_checkpoint(run, step)
+    out.mkdir(parents=True, exist_ok=True)
+    for name in ("config.json", "metrics.csv", "curve.png", "summary.json"):
+        if (run / name).is_file():
+            shutil.copy2(run / name, out / name)
+    tree = {"train": {"params": params},
+            "obs_stats": {"mean": obs_stats.mean, "var": obs_stats.var, "count": obs_stats.count}}
+    saver = Checkpointer(out / "checkpoints", keep=1, async_save=False)
+    saver.save(step, tree, {**meta, "exported_from": str(run), "policy_only": True})
+    saver.close()
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m mmjax.policy",
+                                description="Policy files of training runs.")
+    sub = p.add_subparsers(dest="command", required=True)
+    e = sub.add_parser("export", help="write a run's policy (parameters + observation statistics) "
+                                      "as a small run folder for evaluation, videos and --init-from")
+    e.add_argument("run", help="run folder, RUN/checkpoints or RUN/checkpoints/STEP")
+    e.add_argument("out", help="new folder")
+    e.add_argument("--step", type=int, default=None, help="checkpoint (default: the latest)")
+    args = p.parse_args(argv)
+    try:
+        out = export_policy(args.run, args.out, args.step)
+    except PolicyError as err:
+        p.error(str(err))
+    size = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
+    print(f"exported {args.run} -> {out} ({size / 2**20:.1f} MiB); check: "
+          f"{load_policy(out).model.cfg.arch} policy at step {load_policy(out).step}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
