@@ -234,7 +234,10 @@ def main():
             else:
                 raise SystemExit(f"unknown variant {v!r}")
             sps = n * args.steps / t
-            rows.append(dict(variant=v, envs=n, steps_per_s=sps, compile_s=c, call_s=t, nonfinite=bad, note=sizes))
+            rows.append(dict(variant=v, envs=n, robots=1 if v.startswith("native") else len(robots), steps_per_s=sps,
+                             compile_s=c, call_s=t, nonfinite=bad, note=sizes, device=jax.devices()[0].device_kind))
+            if args.json:  # after every row: a run cut short keeps what it measured
+                Path(args.json).write_text(json.dumps(rows, indent=2))
             print(f"  {v:>12} N={n:>6}: {sps:12,.0f} env steps/s  compile {c:6.1f} s  call {t:6.2f} s  "
                   f"non-finite envs {bad} {sizes}", flush=True)
     print("\n| variant | envs | env steps/s | vs native | compile s | notes |")
@@ -243,8 +246,6 @@ def main():
         base = next((b for b in rows if b["variant"] == "native" and b["envs"] == r["envs"]), None)
         ratio = f"{r['steps_per_s'] / base['steps_per_s']:.2f}" if base else "-"
         print(f"| {r['variant']} | {r['envs']} | {r['steps_per_s']:,.0f} | {ratio} | {r['compile_s']:.1f} | {r['note']} |")
-    if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=2))
 
 
 if __name__ == "__main__":

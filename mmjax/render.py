@@ -50,7 +50,8 @@ class RenderError(RuntimeError):
 def render_mjcf(template, k: int, width: int = 640, height: int = 480) -> str:
     """Robot k's template MJCF (same bodies, joints and qpos layout as the simulated model)
     with things to look at: a checker floor (or a coloured terrain), a skybox, a light, robot
-    colours, ghost geoms fully transparent, and an offscreen buffer of the frame size."""
+    colours, ghost geoms fully transparent (and moved to their bodies, out of the scene's
+    extent), and an offscreen buffer of the frame size."""
     from mmjax.template import template_mjcf
 
     layout = template.layout
@@ -86,8 +87,12 @@ def render_mjcf(template, k: int, width: int = 640, height: int = 480) -> str:
             geom.set("material", "terrain")
         elif name in real:
             geom.set("rgba", TORSO_RGBA if name == "g0" else LIMB_RGBA)
-        else:
+        else:  # a ghost slot's geom: invisible, and back at its body (not parked 100+ m up), so
+            # that MuJoCo's scene scale (m.stat.extent, from which it derives the near clip plane
+            # znear = 0.01 x extent, the far plane and the shadow range) is the robot's own and
+            # not hundreds of metres: that put the near plane metres away, cutting the robot out
             geom.set("rgba", "0 0 0 0")
+            geom.set("pos", "0 0 0")
     return ET.tostring(root, encoding="unicode")
 
 
@@ -115,6 +120,9 @@ def render_frames(template, k: int, qpos, terrain=None, *, width: int = 640, hei
 
     qpos = np.asarray(qpos, np.float64).reshape(-1, template.mj_model.nq)
     m = mujoco.MjModel.from_xml_string(render_mjcf(template, k, width, height))
+    # the near clip plane 5 cm from the camera: MuJoCo puts it at vis.map.znear x stat.extent,
+    # which a terrain (stat.extent 100+ m, so 1+ m) would push into a small robot's limbs
+    m.vis.map.znear = 0.05 / m.stat.extent
     if terrain is not None and m.nhfield:
         m.hfield_data[:] = np.asarray(terrain, np.float32).reshape(-1)
     d = mujoco.MjData(m)

@@ -2,9 +2,10 @@
 its training state), `mmjax.eval` (pinned robots, first episodes, bootstrap CI), `mmjax.finetune`
 (weights transferred, new heads fresh, frozen parameters unchanged by an iteration),
 `mmjax.analysis` (stable rank, position similarity, attention over an episode) and
-`mmjax.render` (a frame that is not blank). CPU and tiny: one source checkpoint per module from
-a one-iteration toy-task run whose model has the real env's token layout (12 x 52), so its
-policy also drives the MJX env of the hand robots; one MJX compile (the evaluator's)."""
+`mmjax.render` (a frame that is not blank, grid tiles that show their robots). CPU and tiny: one
+source checkpoint per module from a one-iteration toy-task run whose model has the real env's
+token layout (12 x 52), so its policy also drives the MJX env of the hand robots; one MJX compile
+(the evaluator's)."""
 
 from __future__ import annotations
 
@@ -118,6 +119,29 @@ def test_load_policy_without_the_training_state(source_run, policy):
     assert sim.shape == (12, 12)
     np.testing.assert_allclose(np.diag(sim), 1.0, rtol=1e-6)
     np.testing.assert_allclose(sim, sim.T, atol=1e-12)
+
+
+def test_exported_policy_loads_as_the_run(source_run, policy, tmp_path, capsys):
+    from mmjax.policy import main as policy_main
+
+    out = tmp_path / "exported"
+    assert policy_main(["export", str(source_run), str(out)]) == 0
+    assert "exported" in capsys.readouterr().out
+    got = load_policy(out)
+    assert got.step == policy.step and got.config == policy.config
+    a, b = named_leaves(got.params), named_leaves(policy.params)
+    assert a.keys() == b.keys()
+    for name in a:
+        np.testing.assert_array_equal(np.asarray(a[name]), np.asarray(b[name]), err_msg=name)
+    for field in ("mean", "var", "count"):
+        np.testing.assert_array_equal(np.asarray(getattr(got.obs_stats, field)),
+                                      np.asarray(getattr(policy.obs_stats, field)))
+    # smaller than the run's checkpoint (no optimiser, no env state); a second export is refused
+    size = lambda d: sum(f.stat().st_size for f in (d / "checkpoints").rglob("*") if f.is_file())  # noqa: E731
+    assert size(out) < size(source_run)
+    with pytest.raises(SystemExit):
+        policy_main(["export", str(source_run), str(out)])
+    assert "already holds checkpoints" in capsys.readouterr().err
 
 
 def test_robots_larger_than_the_model_are_refused(policy, capsys):
@@ -250,16 +274,22 @@ write_video(frames, sys.argv[3], fps=10)
 """
 
 
-def test_rendered_frame_is_not_blank(tmp_path):
+def _run_render_script(script: str, *args) -> None:
+    """Run a rendering script in a fresh interpreter (the GL backend is fixed at mujoco's import);
+    skip where no headless OpenGL backend works."""
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     env.setdefault("MUJOCO_GL", "egl")
     env.setdefault("PYOPENGL_PLATFORM", env["MUJOCO_GL"])
-    frames_file, gif = tmp_path / "frames.npy", tmp_path / "robot.gif"
-    p = subprocess.run([sys.executable, "-c", RENDER_SCRIPT, str(HAND_ROBOTS / "xml" / "biped.xml"), str(frames_file),
-                        str(gif)], env=env, capture_output=True, text=True, timeout=300)
+    p = subprocess.run([sys.executable, "-c", script, *map(str, args)], env=env, capture_output=True, text=True,
+                       timeout=300)
     if p.returncode == 3 or (p.returncode != 0 and "OpenGL" in p.stderr + p.stdout):
         pytest.skip(f"no headless OpenGL backend here: {(p.stdout + p.stderr).strip()[-300:]}")
     assert p.returncode == 0, p.stderr[-2000:]
+
+
+def test_rendered_frame_is_not_blank(tmp_path):
+    frames_file, gif = tmp_path / "frames.npy", tmp_path / "robot.gif"
+    _run_render_script(RENDER_SCRIPT, HAND_ROBOTS / "xml" / "biped.xml", frames_file, gif)
     frames = np.load(frames_file)
     assert frames.shape == (2, 120, 160, 3) and frames.dtype == np.uint8
     f = frames[0].astype(int)
@@ -267,3 +297,51 @@ def test_rendered_frame_is_not_blank(tmp_path):
     torso = (f[..., 0] > 150) & (f[..., 1] < 140) & (f[..., 2] < 100)  # the orange torso is in view
     assert torso.sum() > 20
     assert gif.stat().st_size > 0
+
+
+GRID_SCRIPT = """
+import sys, mujoco, numpy as np
+from mmjax.render import RenderError, render_frames, render_mjcf, tile
+from mmjax.envs import EnvConfig, template_for
+from unimals.robot import load_robot
+W, H, T = 160, 120, 40
+robots = [load_robot(f) for f in sys.argv[1:3]]
+
+def walk(t, k):  # robot k at rest, its torso carried 2 m along x and 1 m along y, then held
+    q = np.repeat(mujoco.MjModel.from_xml_string(render_mjcf(t, k)).qpos0[None], T, 0)
+    s = np.minimum(np.arange(T), T // 2) / (T // 2)
+    q[:, 0] += 2.0 * s
+    q[:, 1] += 1.0 * s
+    return render_frames(t, k, q, width=W, height=H)
+
+try:
+    both = template_for(robots, EnvConfig(task="ft"))  # the smaller robot gets ghost slots
+    grid = tile([walk(both, k) for k in range(2)])
+    alone = [walk(template_for([r], EnvConfig(task="ft")), 0)[-1] for r in robots]
+except RenderError as e:
+    print(e)
+    sys.exit(3)
+np.savez(sys.argv[3], grid=grid[-1], alone=np.stack(alone))
+"""
+
+
+def test_grid_tiles_show_their_robot(tmp_path):
+    """Each tile of a grid video (several robots in one template, so ghost slots) shows its robot
+    as that robot's own video does, framed at the tile centre after the robot has moved. The ghost
+    geoms parked 100+ m up once inflated the scene extent, so MuJoCo's near clip plane (1% of it)
+    sat metres from the camera and cut the robot out of its tile."""
+    out = tmp_path / "grid.npz"
+    _run_render_script(GRID_SCRIPT, HAND_ROBOTS / "xml" / "biped.xml", HAND_ROBOTS / "xml" / "chain.xml", out)
+    data = np.load(out)
+    grid, alone = data["grid"].astype(int), data["alone"].astype(int)
+    H, W = alone.shape[1:3]
+    assert grid.shape == (H, 2 * W, 3)
+    for k in range(2):
+        cell = grid[:, k * W:(k + 1) * W]
+        differ = (np.abs(cell - alone[k]).max(-1) > 30).mean()
+        assert differ < 0.001, f"tile {k} differs from the robot's own video in {differ:.1%} of its pixels"
+        torso = (cell[..., 0] > 150) & (cell[..., 1] < 140) & (cell[..., 2] < 100)
+        limbs = (cell[..., 2] > 120) & (cell[..., 0] < 100) & (cell[..., 1] < 150)
+        assert torso.sum() > 5 and limbs.sum() > 50, (torso.sum(), limbs.sum())
+        ys, xs = np.nonzero(torso | limbs)
+        assert abs(ys.mean() / H - 0.5) < 0.25 and abs(xs.mean() / W - 0.5) < 0.25  # the camera followed
