@@ -24,6 +24,7 @@ import json
 import os
 import statistics
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -66,10 +67,23 @@ def _env_only(env, n, t, A, probs):
     return env_only
 
 
+_ENVS: dict = {}
+_ENVS_LOCK = threading.Lock()
+
+
+def _env_for(robots: str, task: str, n: int, t: int, dtype: str):
+    """build_env of the config, the env shared by the configs that differ only in the model's
+    dtype (building the template is host work that threads do not overlap)."""
+    with _ENVS_LOCK:
+        if (task, n, t) not in _ENVS:
+            _ENVS[(task, n, t)] = build_env(_config(robots, task, n, t, dtype))
+    env, cfg, _ = _ENVS[(task, n, t)]
+    return env, dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, matmul_dtype=dtype))
+
+
 def programs_for(robots: str, task: str, n: int, t: int, dtype: str, pieces):
     """[(name, fn, args, samples)] of the pieces for one shape; fn is jitted, args its inputs."""
-    cfg = _config(robots, task, n, t, dtype)
-    env, cfg, _ = build_env(cfg)
+    env, cfg = _env_for(robots, task, n, t, dtype)
     A = 2 * env.max_limbs
     tag = f"{task} {n}x{t} {dtype}"
     if pieces == ["env"]:  # env only: no model or optimiser needed
