@@ -69,6 +69,9 @@ def main(argv=None) -> int:
     from mmjax.eval import Evaluator, evaluate_sets, load_robots_for, make_eval_env, write_csv
     from mmjax.policy import load_policy
 
+    sys.path.insert(0, str(REPO / "experiments"))
+    from bench_env import timing_lock  # MMJAX_BENCH_LOCK: runs never overlap a benchmark's timing
+
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     sets: dict[str, Path] = {}
@@ -107,7 +110,8 @@ def main(argv=None) -> int:
     if args.one_compile:
         for pol, label in zip(policies, labels):
             results = evaluate_sets(pol, sets, args.task, trials=args.trials, seed=args.seed,
-                                    episode_length=args.episode_length, limit=args.limit, max_envs=args.max_envs)
+                                    episode_length=args.episode_length, limit=args.limit, max_envs=args.max_envs,
+                                    device_lock=timing_lock)
             for name, res in results.items():
                 record(label, name, res)
     for name, folder in sets.items() if not args.one_compile else ():
@@ -118,7 +122,7 @@ def main(argv=None) -> int:
                 robots = load_robots_for(pol, folder, args.limit)
                 env = make_eval_env(pol, robots, args.task, min(len(robots) * args.trials, args.max_envs),
                                     args.episode_length)
-                evaluators[key] = Evaluator(pol, env)
+                evaluators[key] = Evaluator(pol, env, device_lock=timing_lock)
             record(label, name, evaluators[key](args.trials, args.seed, policy=pol))
     write_csv(rows, out / "zero_shot.csv")
     task = args.task or "each run's task"

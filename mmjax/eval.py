@@ -204,10 +204,15 @@ class Evaluator:
     One compile, reused by every call: other trials and seeds, and other checkpoints of the
     same architecture (``policy=``; the parameters are arguments of the program)."""
 
-    def __init__(self, policy, env, deterministic: bool = True):
+    def __init__(self, policy, env, deterministic: bool = True, device_lock=None):
+        import contextlib
+
         import jax
 
         self.policy, self.env, self.deterministic = policy, env, deterministic
+        # a context manager around each device run (not the compile), e.g. a file lock that keeps
+        # the evaluation from overlapping another process's timed benchmark on the same device
+        self._device_lock = device_lock or contextlib.nullcontext
         self._jit = jax.jit(make_episode_fn(policy, env, deterministic))
         self._run = None
         self.compile_s = math.nan
@@ -245,7 +250,8 @@ class Evaluator:
             run = self._compiled(*args)
             if c == 0:
                 t0 = time.perf_counter()  # the compile is not evaluation time
-            ret, length, done = jax.device_get(run(*args))
+            with self._device_lock():
+                ret, length, done = jax.device_get(run(*args))
             if not np.all(done):  # every env reaches the time limit at the latest
                 raise RuntimeError("an evaluation episode did not end within the episode length")
             rets.append(ret)
@@ -285,7 +291,7 @@ def split_result(result: EvalResult, sizes: Sequence[int]) -> list[EvalResult]:
 
 def evaluate_sets(policy, sets: dict[str, str | Path], task: str | None = None, *, trials: int = DEFAULT_TRIALS,
                   seed: int = 0, deterministic: bool = True, episode_length: int | None = None,
-                  limit: int | None = None, max_envs: int = 4096) -> dict[str, EvalResult]:
+                  limit: int | None = None, max_envs: int = 4096, device_lock=None) -> dict[str, EvalResult]:
     """Evaluate on several robot folders with one compile: the robots of all sets go into one
     padded env (switching an env's robot is a gather, so the sets share the program), are run
     as by `evaluate`, and the result is split back per set (its summary's bootstrap CI is over
@@ -299,7 +305,7 @@ def evaluate_sets(policy, sets: dict[str, str | Path], task: str | None = None, 
         robots += found
         sizes.append(len(found))
     env = make_eval_env(policy, robots, task, min(len(robots) * trials, max_envs), episode_length)
-    result = Evaluator(policy, env, deterministic)(trials, seed)
+    result = Evaluator(policy, env, deterministic, device_lock)(trials, seed)
     return dict(zip(sets, split_result(result, sizes)))
 
 
