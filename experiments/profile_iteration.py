@@ -122,7 +122,8 @@ def main():
     p.add_argument("--dtypes", nargs="+", default=["float32", "bfloat16"])
     p.add_argument("--pieces", nargs="+", default=["env", "rollout", "update", "iteration"])
     p.add_argument("--tasks", nargs="*", default=[], help="env-only figure of each task at --task-envs")
-    p.add_argument("--task-envs", type=int, default=4096)
+    p.add_argument("--task-envs", type=int, default=2048,
+                   help="envs of the per-task figures (terrains are per env: escape 3.8 MiB each)")
     p.add_argument("--task-steps", type=int, default=20)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=8)

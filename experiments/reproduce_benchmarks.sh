@@ -77,7 +77,7 @@ for section in "${sections[@]}"; do
     profile)
       run profile $PY experiments/profile_iteration.py --robots "$ROBOTS" --shapes 2048x40 16384x5 \
         --dtypes float32 bfloat16 --pieces env rollout update --tasks ft vt obstacles cylinders escape \
-        --task-envs 16384 --task-steps 10 --repeats 2 --threads 16 --json "$OUT/profile.json" ;;
+        --task-envs 2048 --task-steps 40 --repeats 2 --threads 16 --json "$OUT/profile.json" ;;
     train)
       # shellcheck disable=SC2086
       run train $PY -m mmjax.train --robots "$ROBOTS" --out "$OUT/train_ft" --time-limit-min "$TIME_MIN" \

@@ -338,6 +338,18 @@ def test_bowl_terrain_statistics():
     np.testing.assert_allclose(M @ B @ M.T, ndimage.zoom(B, 4, order=3), atol=1e-5)
 
 
+def test_terrain_batch_that_cannot_fit_is_refused_with_the_largest_that_does():
+    """Seen on an H100 (80 GB): 16384 escape envs asked XLA for 61 GiB of terrain in reset."""
+    spec = T.spec_for("escape")
+    with pytest.raises(ValueError, match=r"16384 envs need 61\.0 GiB, more than 25% .* use at most 5368 envs"):
+        T.check_terrain_memory(spec, 16384, bytes_limit=80 * 2**30)
+    T.check_terrain_memory(spec, 5368, bytes_limit=80 * 2**30)  # fits
+    T.check_terrain_memory(spec, 16384, bytes_limit=None)  # CPU: not checked
+    T.check_terrain_memory(T.spec_for("ft"), 10**6, bytes_limit=2**30)  # flat: no terrain array
+    with pytest.raises(ValueError, match="'vt' keeps a 400 x 1100"):
+        T.check_terrain_memory(T.spec_for("vt"), 65536, bytes_limit=80 * 2**30)
+
+
 def test_rollout_command_bad_arguments(tmp_path):
     from mmjax.envs.__main__ import main
 

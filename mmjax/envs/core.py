@@ -157,6 +157,7 @@ class Env:
         config.validate()
         self.template, self.config = template, config
         self.spec = T.spec_for(config.task, config.exact_heightmap, config.obstacles_on_floor)
+        T.check_terrain_memory(self.spec, config.num_envs, T.device_bytes_limit())
         want = None if self.spec is None else self.spec.geom()
         if template.layout.terrain != want:
             raise ValueError(

@@ -305,6 +305,36 @@ def bowl_heights(key: jax.Array, spec: TerrainSpec) -> jax.Array:
     return jnp.round(BASE + up * bowl * BOWL_MAX_Z, 3)
 
 
+def device_bytes_limit() -> int | None:
+    """The default device's memory for arrays (bytes), where JAX reports it (GPUs); None on
+    the CPU, whose memory the operating system manages."""
+    try:
+        stats = jax.devices()[0].memory_stats()
+    except Exception:  # noqa: BLE001 - a backend without memory statistics
+        return None
+    return int(stats["bytes_limit"]) if stats and "bytes_limit" in stats else None
+
+
+def check_terrain_memory(spec: TerrainSpec | None, num_envs: int, bytes_limit: int | None,
+                         fraction: float = 0.25) -> None:
+    """Every env keeps its own float32 terrain array (the escape bowl is 1000 x 1000 cells,
+    3.8 MiB), so the batch's terrains alone grow with the env count; refuse a batch whose
+    terrains would take more than `fraction` of the device's memory (the rest is for the
+    physics state, the rollout and XLA's temporaries, which can hold another copy of the
+    terrains), naming the largest that fits, instead of failing later inside XLA with an
+    out-of-memory error."""
+    if spec is None or bytes_limit is None:
+        return
+    per_env = spec.size * 4
+    need = num_envs * per_env
+    if need > fraction * bytes_limit:
+        most = int(fraction * bytes_limit // per_env)
+        raise ValueError(
+            f"task {spec.task!r} keeps a {spec.nrow} x {spec.ncol} float32 terrain per env "
+            f"({per_env / 2**20:.1f} MiB): {num_envs} envs need {need / 2**30:.1f} GiB, more than "
+            f"{fraction:.0%} of this device's {bytes_limit / 2**30:.1f} GiB; use at most {most} envs")
+
+
 def generate(key: jax.Array, spec: TerrainSpec) -> jax.Array:
     """One env's absolute-height array for ``spec.task``."""
     if spec.task == "vt":
