@@ -114,16 +114,17 @@ def main(argv=None) -> int:
                                     device_lock=timing_lock)
             for name, res in results.items():
                 record(label, name, res)
-    for name, folder in sets.items() if not args.one_compile else ():
-        evaluators: dict = {}  # checkpoints of one architecture and env settings share one compile
-        for pol, label in zip(policies, labels):
-            key = (pol.config.env, pol.config.model, pol.config.ppo.obs_clip, pol.config.ppo.norm_eps)
-            if key not in evaluators:
-                robots = load_robots_for(pol, folder, args.limit)
-                env = make_eval_env(pol, robots, args.task, min(len(robots) * args.trials, args.max_envs),
-                                    args.episode_length)
-                evaluators[key] = Evaluator(pol, env, device_lock=timing_lock)
-            record(label, name, evaluators[key](args.trials, args.seed, policy=pol))
+    else:
+        for name, folder in sets.items():
+            evaluators: dict = {}  # checkpoints of one architecture and env settings share one compile
+            for pol, label in zip(policies, labels):
+                key = (pol.config.env, pol.config.model, pol.config.ppo.obs_clip, pol.config.ppo.norm_eps)
+                if key not in evaluators:
+                    robots = load_robots_for(pol, folder, args.limit)
+                    env = make_eval_env(pol, robots, args.task, min(len(robots) * args.trials, args.max_envs),
+                                        args.episode_length)
+                    evaluators[key] = Evaluator(pol, env, device_lock=timing_lock)
+                record(label, name, evaluators[key](args.trials, args.seed, policy=pol))
     write_csv(rows, out / "zero_shot.csv")
     task = args.task or "each run's task"
     fig = plot_zero_shot(rows, labels, list(sets), out / "zero_shot.png", f"zero-shot, {task}, {args.trials} trials per robot")

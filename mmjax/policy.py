@@ -185,8 +185,9 @@ def main(argv: list[str] | None = None) -> int:
     except PolicyError as err:
         p.error(str(err))
     size = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
+    check = load_policy(out)  # the export reads back as a policy
     print(f"exported {args.run} -> {out} ({size / 2**20:.1f} MiB); check: "
-          f"{load_policy(out).model.cfg.arch} policy at step {load_policy(out).step}")
+          f"{check.model.cfg.arch} policy at step {check.step}")
     return 0
 
 
