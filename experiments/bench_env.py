@@ -46,12 +46,16 @@ FRAME_SKIP = 4
 
 
 def _rollout(step_fn, nu: int, num_envs: int, steps: int):
-    def run(data, key):
+    # the model tables and robot indices come in as ``aux``, an argument, not closed-over
+    # constants: XLA constant-folded the gather of constants into (envs, ...) tables (its
+    # "constant folding is taking > 1 s" alarms), slowing the compile at 16384 envs on an H100
+    # (46.5 s, against 20.6 s with arguments), and training gathers traced indices anyway
+    def run(data, key, aux):
         def body(carry, _):
             d, k = carry
             k, sub = jax.random.split(k)
             ctrl = jax.random.uniform(sub, (num_envs, nu), minval=-1.0, maxval=1.0)
-            return (step_fn(d, ctrl), k), None
+            return (step_fn(d, ctrl, aux), k), None
 
         (data, key), _ = jax.lax.scan(body, (data, key), None, length=steps)
         return data
@@ -84,18 +88,18 @@ def timing_lock():
             fcntl.flock(f, fcntl.LOCK_UN)
 
 
-def _time(fn, data, repeats: int):
-    """(compile s, median call s, non-finite envs) of ``fn(data, key)``."""
+def _time(fn, data, repeats: int, aux=()):
+    """(compile s, median call s, non-finite envs) of ``fn(data, key, aux)``."""
     t0 = time.perf_counter()
-    compiled = fn.lower(data, jax.random.PRNGKey(0)).compile()
+    compiled = fn.lower(data, jax.random.PRNGKey(0), aux).compile()
     compile_s = time.perf_counter() - t0
     with timing_lock():
-        out = compiled(data, jax.random.PRNGKey(1))
+        out = compiled(data, jax.random.PRNGKey(1), aux)
         jax.block_until_ready(out)
         times = []
         for r in range(repeats):
             t0 = time.perf_counter()
-            out = compiled(out, jax.random.PRNGKey(2 + r))
+            out = compiled(out, jax.random.PRNGKey(2 + r), aux)
             jax.block_until_ready(out)
             times.append(time.perf_counter() - t0)
     return compile_s, statistics.median(times), _nonfinite(out)
@@ -115,14 +119,14 @@ def bench_native(robot, num_envs, steps, repeats, iterations=None):
     data = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_envs,) + x.shape), d0)
     data = data.replace(qpos=jnp.broadcast_to(jnp.asarray(m.qpos0), data.qpos.shape))
 
-    def step_fn(d, ctrl):
+    def step_fn(d, ctrl, model):
         def one(d, u):
             d = d.replace(ctrl=u)
-            return jax.lax.fori_loop(0, FRAME_SKIP, lambda _, x: mjx.step(mx, x), d)
+            return jax.lax.fori_loop(0, FRAME_SKIP, lambda _, x: mjx.step(model, x), d)
 
         return jax.vmap(one)(d, ctrl)
 
-    return _time(_rollout(step_fn, m.nu, num_envs, steps), data, repeats)
+    return _time(_rollout(step_fn, m.nu, num_envs, steps), data, repeats, aux=mx)
 
 
 def bench_template(template, num_envs, steps, repeats, iterations=None):
@@ -134,9 +138,8 @@ def bench_template(template, num_envs, steps, repeats, iterations=None):
     maps = template.maps
     data = physics.reset(template.model, jnp.asarray(maps.qpos_mask), jnp.asarray(maps.qvel_mask), data, idx,
                          jax.random.PRNGKey(0))
-    stacked = template.model
-    step_fn = lambda d, u: physics.step(stacked, idx, d, u, FRAME_SKIP)  # noqa: E731
-    return _time(_rollout(step_fn, template.mj_model.nu, num_envs, steps), data, repeats)
+    step_fn = lambda d, u, aux: physics.step(aux[0], aux[1], d, u, FRAME_SKIP)  # noqa: E731
+    return _time(_rollout(step_fn, template.mj_model.nu, num_envs, steps), data, repeats, aux=(template.model, idx))
 
 
 def _retemplate_solver(template, iterations):
@@ -160,20 +163,21 @@ def bench_buckets(robots, groups, num_envs, steps, repeats):
 
     nus = [t.mj_model.nu for t in templates]
 
-    def run(datas, key):
+    def run(datas, key, aux):
         def body(carry, _):
             ds, k = carry
             out = []
-            for (t, idx, _), d, nu in zip(parts, ds, nus):
+            for (model, idx), d, nu in zip(aux, ds, nus):
                 k, sub = jax.random.split(k)
                 ctrl = jax.random.uniform(sub, (idx.shape[0], nu), minval=-1.0, maxval=1.0)
-                out.append(physics.step(t.model, idx, d, ctrl, FRAME_SKIP))
+                out.append(physics.step(model, idx, d, ctrl, FRAME_SKIP))
             return (tuple(out), k), None
 
         (ds, key), _ = jax.lax.scan(body, (datas, key), None, length=steps)
         return ds
 
-    compile_s, call_s, bad = _time(jax.jit(run), tuple(p[2] for p in parts), repeats)
+    compile_s, call_s, bad = _time(jax.jit(run), tuple(p[2] for p in parts), repeats,
+                                   aux=tuple((t.model, idx) for t, idx, _ in parts))
     sizes = [f"{t.layout.num_slots}b/{t.mj_model.npair}p" for t in templates]
     return compile_s, call_s, bad, sum(shares), sizes
 

@@ -118,7 +118,8 @@ def programs_for(robots: str, task: str, n: int, t: int, dtype: str, pieces):
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--robots", required=True)
-    p.add_argument("--shapes", nargs="+", default=["2048x40"], help="NxT: envs x rollout steps")
+    p.add_argument("--shapes", nargs="*", default=["2048x40"],
+                   help="NxT: envs x rollout steps of the flat-terrain pieces (none: only --tasks)")
     p.add_argument("--dtypes", nargs="+", default=["float32", "bfloat16"])
     p.add_argument("--pieces", nargs="+", default=["env", "rollout", "update", "iteration"])
     p.add_argument("--tasks", nargs="*", default=[], help="env-only figure of each task at --task-envs")

@@ -19,7 +19,8 @@
 #
 # Variables: ROBOTS (training robots; default the unimals_100 benchmark files when present, else
 # the bundled robots), OUT (default bench_out), TIME_MIN (train, default 8), BUDGET (baselines,
-# default 2000000), SEEDS (baselines, default "0"), TRIALS (zeroshot, default 10), MAX_ENVS
+# default 800000), BASELINE_SHAPE (baselines' envs and rollout steps, default
+# "--envs 1024 --ppo.rollout-steps 20": 39 iterations of 20 480 samples in 0.8 M steps), SEEDS (baselines, default "0"), TRIALS (zeroshot, default 10), MAX_ENVS
 # (zeroshot: envs per batch, default 8192), ZS_RUN (the run
 # zeroshot evaluates, default OUT/train_ft; e.g. OUT/baselines/metamorph/seed_0), TRAIN_FLAGS (more
 # `python -m mmjax.train` flags for train and baselines, e.g. "--model.matmul-dtype bfloat16").
@@ -33,7 +34,8 @@ if [[ -z "${ROBOTS:-}" ]]; then
   if [[ -d ../shared/unimals_100/train ]]; then ROBOTS=../shared/unimals_100/train; else ROBOTS=unimals/data/train; fi
 fi
 TIME_MIN=${TIME_MIN:-8}
-BUDGET=${BUDGET:-2000000}
+BUDGET=${BUDGET:-800000}
+BASELINE_SHAPE=${BASELINE_SHAPE:-"--envs 1024 --ppo.rollout-steps 20"}
 SEEDS=${SEEDS:-0}
 TRIALS=${TRIALS:-10}
 TRAIN_FLAGS=${TRAIN_FLAGS:-}
@@ -76,8 +78,14 @@ for section in "${sections[@]}"; do
         --variants default --json "$OUT/scaling_k1000.json" ;;
     profile)
       run profile $PY experiments/profile_iteration.py --robots "$ROBOTS" --shapes 2048x40 16384x5 \
-        --dtypes float32 bfloat16 --pieces env rollout update --tasks ft vt obstacles cylinders escape \
-        --task-envs 2048 --task-steps 40 --repeats 2 --threads 16 --json "$OUT/profile.json" ;;
+        --dtypes float32 bfloat16 --pieces env rollout update iteration --repeats 2 --threads 16 \
+        --json "$OUT/profile.json"
+      # one task per process: compiled side by side, VT's and obstacles' env programs did not
+      # finish compiling in 200 s on an H100 while escape's and cylinders' took 105 s
+      for task in ft vt obstacles cylinders escape; do
+        run "profile_$task" $PY experiments/profile_iteration.py --robots "$ROBOTS" --shapes --tasks "$task" \
+          --task-envs 2048 --task-steps 40 --repeats 2 --json "$OUT/profile_$task.json"
+      done ;;
     train)
       # shellcheck disable=SC2086
       run train $PY -m mmjax.train --robots "$ROBOTS" --out "$OUT/train_ft" --time-limit-min "$TIME_MIN" \
@@ -85,8 +93,8 @@ for section in "${sections[@]}"; do
     baselines)
       # shellcheck disable=SC2086
       run baselines $PY experiments/sweep_baselines.py --variants metamorph mlp gnn nm --seeds $SEEDS \
-        --parallel 4 --out "$OUT/baselines" -- --robots "$ROBOTS" --task ft --total-steps "$BUDGET" \
-        --keep-checkpoints 1 $TRAIN_FLAGS ;;
+        --parallel 4 --out "$OUT/baselines" -- --preset default --robots "$ROBOTS" --task ft \
+        --total-steps "$BUDGET" $BASELINE_SHAPE --keep-checkpoints 1 $TRAIN_FLAGS ;;
     zeroshot)
       run zeroshot $PY experiments/zero_shot.py --runs "$ZS_RUN" --labels MetaMorph --task ft \
         --out "$OUT/zero_shot" --trials "$TRIALS" --per-robot 1 --with-train \

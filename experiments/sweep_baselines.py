@@ -229,12 +229,13 @@ def plot(results: dict, out: Path, title: str = "") -> Path:
     return path
 
 
-def report(out: Path, variants: list[str] | None = None, fraction: float = 0.1, log=print) -> dict:
+def report(out: Path, variants: list[str] | None = None, fraction: float = 0.1, log=print,
+           title: str = "") -> dict:
     results = collect(out, variants, fraction)
     if not results:
         raise SystemExit(f"no runs with metrics.csv under {out}")
     md, csv_path = write_tables(results, out)
-    figure = plot(results, out)
+    figure = plot(results, out, title)
     log(md.read_text().rstrip())
     log(f"[sweep] wrote {figure}, {md}, {csv_path}")
     return results
@@ -256,6 +257,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--parallel", type=int, default=1,
                         help="runs at once, each in its own process (one GPU: overlapping compiles)")
     parser.add_argument("--plot-only", action="store_true", help="only aggregate the runs under OUT")
+    parser.add_argument("--title", default="", help="the figure's title (default: the sweep folder's name)")
     parser.add_argument("--final-fraction", type=float, default=0.1,
                         help="final return = mean over this last fraction of iterations")
     args = parser.parse_args(argv)
@@ -264,7 +266,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--out and --seed are set per run by the sweep; do not give them after --")
     if not args.plot_only:
         run_sweep(args.variants, args.seeds, out, common, args.subprocess, parallel=args.parallel)
-    report(out, args.variants, args.final_fraction)
+    report(out, args.variants, args.final_fraction, title=args.title)
     return 0
 
 
