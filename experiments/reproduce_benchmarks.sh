@@ -10,8 +10,8 @@
 #   terrain      MJX vs MuJoCo C contacts on generated terrain, per task (CPU, minutes)
 #   env          padded 100-robot batch vs native MJX on the largest robot, 4k-64k envs
 #   scaling      env steps/s vs number of envs (1k-64k) and vs K robots (10, 100, 1000 generated)
-#   profile      where an iteration's time goes (env / rollout / update, float32 vs bfloat16,
-#                2048x40 vs 16384x5) and env-only steps/s of every task
+#   profile      where an iteration's time goes (rollout / update / iteration, float32 vs
+#                bfloat16, PROFILE_SHAPES) and env-only steps/s of every task, one process each
 #   train        the default training run on the robots, TIME_MIN minutes
 #   baselines    MetaMorph vs MLP vs GNN vs NM at an equal budget of BUDGET env steps
 #   zeroshot     the trained run on the test robots and the six variant kinds
@@ -20,9 +20,10 @@
 # Variables: ROBOTS (training robots; default the unimals_100 benchmark files when present, else
 # the bundled robots), OUT (default bench_out), TIME_MIN (train, default 8), BUDGET (baselines,
 # default 800000), BASELINE_SHAPE (baselines' envs and rollout steps, default
-# "--envs 1024 --ppo.rollout-steps 20": 39 iterations of 20 480 samples in 0.8 M steps), SEEDS (baselines, default "0"), TRIALS (zeroshot, default 10), MAX_ENVS
-# (zeroshot: envs per batch, default 8192), ZS_RUN (the run
-# zeroshot evaluates, default OUT/train_ft; e.g. OUT/baselines/metamorph/seed_0), TRAIN_FLAGS (more
+# "--envs 1024 --ppo.rollout-steps 20": 39 iterations of 20 480 samples in 0.8 M steps),
+# PROFILE_SHAPES (profile: NxT shapes, default 2048x40; e.g. "2048x40 16384x5"), SEEDS
+# (baselines, default "0"), TRIALS (zeroshot, default 10), MAX_ENVS (zeroshot: envs per batch,
+# default 8192), ZS_RUN (the run zeroshot evaluates, default OUT/train_ft; e.g. OUT/baselines/metamorph/seed_0), TRAIN_FLAGS (more
 # `python -m mmjax.train` flags for train and baselines, e.g. "--model.matmul-dtype bfloat16").
 # Timed pieces take a file lock (MMJAX_BENCH_LOCK) so that concurrent benchmark processes compile
 # together but never time together.
@@ -77,8 +78,10 @@ for section in "${sections[@]}"; do
       run scaling_k1000 $PY experiments/bench_env.py --robots "$OUT/generated_1000" --envs 16384 --steps 20 \
         --variants default --json "$OUT/scaling_k1000.json" ;;
     profile)
-      run profile $PY experiments/profile_iteration.py --robots "$ROBOTS" --shapes 2048x40 16384x5 \
-        --dtypes float32 bfloat16 --pieces env rollout update iteration --repeats 2 --threads 16 \
+      # 17 programs (2 shapes x 2 dtypes x 4 pieces + tasks) did not finish compiling in one
+      # 9-minute call on an H100: the training shape only, float32 against bfloat16
+      run profile $PY experiments/profile_iteration.py --robots "$ROBOTS" --shapes ${PROFILE_SHAPES:-2048x40} \
+        --dtypes float32 bfloat16 --pieces rollout update iteration --repeats 2 --threads 8 \
         --json "$OUT/profile.json"
       # one task per process: compiled side by side, VT's and obstacles' env programs did not
       # finish compiling in 200 s on an H100 while escape's and cylinders' took 105 s

@@ -357,3 +357,35 @@ def test_rollout_command_bad_arguments(tmp_path):
     assert main(["rollout", "--task", "ft", "--robots", str(HERE / "robots"), "--envs", "0", "--steps", "2"]) == 2
     with pytest.raises(SystemExit):
         main(["rollout", "--task", "moon", "--robots", str(HERE / "robots"), "--envs", "2", "--steps", "2"])
+
+
+def test_profile_terrain_counts_the_hfield_collision_work(ft, vt):
+    """experiments/profile_terrain.py's count of MJX's height-field work: one pair per geom that
+    can touch the field, and per pair 2 prisms per cell of a (ceil(2 r / 0.1) + 1)^2 sub-grid
+    (0.1 m cells, r the largest bounding radius any robot has in that slot: MJX's rule)."""
+    import importlib.util
+    import math
+
+    spec = importlib.util.spec_from_file_location("profile_terrain", HERE.parent / "experiments" / "profile_terrain.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.hfield_work(ft[0]) == (0, 0)
+
+    env = vt[0]
+    m = env.template.mj_model
+    hf = int(np.flatnonzero(m.geom_type == mujoco.mjtGeom.mjGEOM_HFIELD)[0])
+    # the template collides the robots with the ground through explicit <pair>s
+    touching = sorted({int(b) for a, b in zip(m.pair_geom1, m.pair_geom2) if a == hf}
+                      | {int(a) for a, b in zip(m.pair_geom1, m.pair_geom2) if b == hf})
+    assert not any(m.geom_contype[g] & m.geom_conaffinity[hf] or m.geom_contype[hf] & m.geom_conaffinity[g]
+                   for g in range(m.ngeom) if g != hf)
+    rbound = np.atleast_2d(np.asarray(env._stacked._impl.geom_rbound_hfield)).max(axis=0)
+    h = int(m.geom_dataid[hf])
+    nrow, ncol = int(m.hfield_nrow[h]), int(m.hfield_ncol[h])
+    xtick, ytick = 2 * m.hfield_size[h][0] / (ncol - 1), 2 * m.hfield_size[h][1] / (nrow - 1)
+    assert abs(xtick - 0.1) < 1e-9 and abs(ytick - 0.1) < 1e-9  # the exact heightmap's vertex spacing
+    side = lambda r, tick, n: min(math.ceil(2 * r / tick) + 1, n)  # noqa: E731
+    expected = sum(2 * side(rbound[g], xtick, ncol) * side(rbound[g], ytick, nrow) for g in touching)
+    pairs, prisms = mod.hfield_work(env)
+    assert pairs == len(touching) > 0
+    assert prisms == expected
