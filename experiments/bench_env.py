@@ -48,8 +48,8 @@ FRAME_SKIP = 4
 def _rollout(step_fn, nu: int, num_envs: int, steps: int):
     # the model tables and robot indices come in as ``aux``, an argument, not closed-over
     # constants: XLA constant-folded the gather of constants into (envs, ...) tables (its
-    # "constant folding is taking > 1 s" alarms), slowing the compile at 16384 envs on an H100
-    # (46.5 s, against 20.6 s with arguments), and training gathers traced indices anyway
+    # "constant folding is taking > 1 s" alarms at 16384 envs on an H100), and training gathers
+    # traced indices anyway
     def run(data, key, aux):
         def body(carry, _):
             d, k = carry
