@@ -81,6 +81,14 @@ def _env_for(robots: str, task: str, n: int, t: int, dtype: str):
     return env, dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, matmul_dtype=dtype))
 
 
+@dataclasses.dataclass(frozen=True)
+class Compiled:
+    """A program compiled while its inputs were built, with the seconds that took."""
+
+    executable: object
+    compile_s: float
+
+
 def programs_for(robots: str, task: str, n: int, t: int, dtype: str, pieces):
     """[(name, fn, args, samples)] of the pieces for one shape; fn is jitted, args its inputs."""
     env, cfg = _env_for(robots, task, n, t, dtype)
@@ -99,9 +107,13 @@ def programs_for(robots: str, task: str, n: int, t: int, dtype: str, pieces):
         fn = _env_only(env, n, t, A, carry.balance.probs)
         out.append((f"{tag} env", jax.jit(fn), (carry.env, jax.random.key(1)), n * t))
     if "rollout" in pieces or "update" in pieces:
-        roll = jax.jit(lambda c: collect_rollout(cfg, env, policy, c))
+        # compiled once, here: the update's input comes from it, and the rollout piece times it
+        # (a jitted call and a later lower().compile() would compile the same program twice)
+        t0 = time.perf_counter()
+        roll = jax.jit(lambda c: collect_rollout(cfg, env, policy, c)).lower(carry).compile()
+        roll_s = time.perf_counter() - t0
         if "rollout" in pieces:
-            out.append((f"{tag} rollout", roll, (carry,), n * t))
+            out.append((f"{tag} rollout", Compiled(roll, roll_s), (carry,), n * t))
         if "update" in pieces:
             _, rollout, episodes = roll(carry)
 
@@ -150,6 +162,8 @@ def main():
 
     def compile_one(item):
         name, fn, a, samples = item
+        if isinstance(fn, Compiled):
+            return name, fn.executable, a, samples, fn.compile_s
         t = time.perf_counter()
         c = fn.lower(*a).compile()
         return name, c, a, samples, time.perf_counter() - t
