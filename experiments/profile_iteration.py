@@ -37,7 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from mmjax import config as C  # noqa: E402
 from mmjax.model import ActorCritic  # noqa: E402
-from mmjax.ppo import learn_from_rollout, make_policy_fns, make_update_fn  # noqa: E402
+from mmjax.ppo import learn_from_rollout, make_update_fn  # noqa: E402
 from mmjax.rollout import collect_rollout, make_iteration  # noqa: E402
 from mmjax.train import build_env, for_task  # noqa: E402
 from bench_env import timing_lock  # noqa: E402
@@ -65,6 +65,19 @@ def _env_only(env, n, t, A, probs):
         return jax.lax.scan(body, state, jax.random.split(key, t))[0]
 
     return env_only
+
+
+def median_call_s(compiled, args, repeats: int) -> float:
+    """Median seconds of ``compiled(*args)`` over ``repeats`` calls after a warm-up, under the
+    bench lock (one timed program at a time on the device)."""
+    with timing_lock():
+        jax.block_until_ready(compiled(*args))
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            jax.block_until_ready(compiled(*args))
+            times.append(time.perf_counter() - t)
+    return statistics.median(times)
 
 
 _ENVS: dict = {}
@@ -175,14 +188,7 @@ def main():
     with cf.ThreadPoolExecutor(args.threads) as ex:
         for fut in cf.as_completed([ex.submit(compile_one, p) for p in progs]):
             name, c, a, samples, compile_s = fut.result()
-            with timing_lock():
-                jax.block_until_ready(c(*a))
-                times = []
-                for _ in range(args.repeats):
-                    t = time.perf_counter()
-                    jax.block_until_ready(c(*a))
-                    times.append(time.perf_counter() - t)
-            s = statistics.median(times)
+            s = median_call_s(c, a, args.repeats)
             rows.append(dict(name=name, seconds=s, steps_per_s=samples / s, compile_s=compile_s))
             print(f"  {name:>34}: {s:8.3f} s  {samples / s:12,.0f} steps/s  (compile {compile_s:6.1f} s, "
                   f"at {time.perf_counter() - t0:6.1f} s)", flush=True)

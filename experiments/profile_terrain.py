@@ -15,9 +15,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import datetime
-import statistics
 import sys
-import time
 from pathlib import Path
 
 import jax
@@ -27,21 +25,15 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from profile_iteration import _config, _env_only  # noqa: E402
+from profile_iteration import _config, _env_only, median_call_s  # noqa: E402
 
+from mmjax.envs import make_env  # noqa: E402
 from mmjax.physics import actions_to_ctrl  # noqa: E402
 from mmjax.train import build_env  # noqa: E402
 
 
 def _median_s(fn, args, repeats: int) -> float:
-    compiled = jax.jit(fn).lower(*args).compile()
-    jax.block_until_ready(compiled(*args))
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(compiled(*args))
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    return median_call_s(jax.jit(fn).lower(*args).compile(), args, repeats)
 
 
 def hfield_work(env) -> tuple[int, int]:
@@ -77,9 +69,8 @@ def profile_task(robots: str, task: str, n: int, t: int, repeats: int) -> dict:
     row["env_steps_per_s"] = n * t / _median_s(_env_only(env, n, t, A, probs), (state, jax.random.key(1)), repeats)
     row["terrain_resets"] = env.config.terrain_resets if env.spec is not None else 0
     if env.spec is not None:
-        cfg1 = _config(robots, task, n, t, "float32")
-        cfg1 = dataclasses.replace(cfg1, env=dataclasses.replace(cfg1.env, max_terrain_resets=1))
-        env1, _, _ = build_env(cfg1)
+        # the same template (built once), one terrain regenerated per step
+        env1 = make_env(env.template, dataclasses.replace(env.config, max_terrain_resets=1))
         state1 = jax.jit(env1.reset)(jax.random.key(0), probs)
         row["env_steps_per_s_1_reset"] = n * t / _median_s(_env_only(env1, n, t, A, probs),
                                                          (state1, jax.random.key(1)), repeats)
