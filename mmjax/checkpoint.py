@@ -182,6 +182,11 @@ def restore_subtrees(directory: str | Path, step: int, subtrees: list[str]) -> t
             partial_restore=True,
         ),
     )
-    meta_file = path / "meta" / "metadata"
-    meta = json.loads(meta_file.read_text()) if meta_file.exists() else {}
-    return restored, meta
+    return restored, checkpoint_meta(directory, step)
+
+
+def checkpoint_meta(directory: str | Path, step: int) -> dict:
+    """The JSON record saved with checkpoint `step` (iteration, env steps, wall time; an
+    exported policy's says ``policy_only``); {} when it has none."""
+    meta_file = Path(directory) / str(step) / "meta" / "metadata"
+    return json.loads(meta_file.read_text()) if meta_file.exists() else {}

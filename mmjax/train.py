@@ -169,6 +169,8 @@ def parse_args(argv: list[str]) -> Cli:
         if not saved_path.exists():
             raise ConfigError(f"--resume {resume}: no config.json there (not a training output folder)")
         base = load_json(saved_path)
+        # The folder is the run: one copied or moved elsewhere (another machine) resumes where it is.
+        base = dataclasses.replace(base, train=dataclasses.replace(base.train, out=str(resume)))
     else:
         base = preset_config(preset)
         if init_from:  # fine-tuning: the source's architecture, and its task unless --task
@@ -403,7 +405,7 @@ def run(cfg: Config, *, resume: bool = False, stop_after: int = 0, time_limit_mi
     import numpy as np
 
     from mmjax import parallel
-    from mmjax.checkpoint import Checkpointer
+    from mmjax.checkpoint import Checkpointer, checkpoint_meta, complete_steps
     from mmjax.metrics import MetricsLogger, flatten_metrics, plot_curve
     from mmjax.model import ActorCritic, parameter_counts
     from mmjax.rollout import make_iteration
@@ -421,6 +423,11 @@ def run(cfg: Config, *, resume: bool = False, stop_after: int = 0, time_limit_mi
         out = lambda *args, **kwargs: None  # noqa: E731  (process 0 reports)
     if not resume and ((out_dir / "config.json").exists() or (out_dir / "metrics.csv").exists()):
         raise ConfigError(f"{out_dir} already holds a run: continue it with --resume {out_dir}, or give another --out")
+    steps = complete_steps(out_dir / "checkpoints") if resume else []
+    if steps and checkpoint_meta(out_dir / "checkpoints", steps[-1]).get("policy_only"):
+        raise ConfigError(f"--resume {out_dir}: it holds an exported policy (parameters and observation "
+                          "statistics only), not a training state; resume the run it was exported from, "
+                          f"or fine-tune from it with --init-from {out_dir}")
     _sync("mmjax.train: output folder checked")  # before process 0 writes into it
     t_start = time.time()
     env, cfg, robot_names = build_env(cfg, num_devices)

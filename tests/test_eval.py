@@ -142,6 +142,11 @@ def test_exported_policy_loads_as_the_run(source_run, policy, tmp_path, capsys):
     with pytest.raises(SystemExit):
         policy_main(["export", str(source_run), str(out)])
     assert "already holds checkpoints" in capsys.readouterr().err
+    # it is no training state: --resume says so (before building anything) instead of an Orbax tree mismatch
+    from mmjax import train
+
+    assert train.main(["--resume", str(out)]) == 2
+    assert "exported policy" in capsys.readouterr().err
 
 
 def test_robots_larger_than_the_model_are_refused(policy, capsys):

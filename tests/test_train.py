@@ -198,7 +198,10 @@ def test_output_layout_and_resume_equals_uninterrupted(tmp_path):
     split = tmp_path / "split"
     summary = train.run(tiny(split, n + m), stop_after=n)
     assert summary["iterations"] == [0, n] and not summary["finished"]
-    assert train.main(["--resume", str(split)]) == 0
+    moved = tmp_path / "moved"  # a run folder resumes where it is, not where it was written
+    split.rename(moved)
+    assert train.main(["--resume", str(moved)]) == 0
+    split = moved
     _, split_rows = read_csv(split / "metrics.csv")
     same_rows(rows, split_rows)
     assert [s["iterations"] for s in json.loads((split / "summary.json").read_text())] == [[0, n], [n, n + m]]
