@@ -68,15 +68,19 @@ for section in "${sections[@]}"; do
       run env $PY experiments/bench_env.py --robots "$ROBOTS" --envs 4096 16384 65536 --steps 20 \
         --variants native default --json "$OUT/env.json" ;;
     scaling)
-      run scaling_envs $PY experiments/bench_env.py --robots "$ROBOTS" --envs 1024 4096 16384 65536 \
+      run scaling_envs $PY experiments/bench_env.py --robots "$ROBOTS" --envs 1024 4096 16384 \
         --steps 20 --variants default --json "$OUT/scaling_envs.json"
+      # 64k envs x 20 steps would be ~80 s a call: 5 steps, 2 timed calls
+      run scaling_envs64k $PY experiments/bench_env.py --robots "$ROBOTS" --envs 65536 --steps 5 --repeats 2 \
+        --variants default --json "$OUT/scaling_envs64k.json"
       run scaling_k10 $PY experiments/bench_env.py --robots "$ROBOTS" --limit 10 --envs 16384 --steps 20 \
         --variants default --json "$OUT/scaling_k10.json"
       if [[ ! -d "$OUT/generated_1000/xml" ]]; then
         run generate_1000 $PY -m unimals.generate --n 1000 --seed 1000 --out "$OUT/generated_1000" --quiet
       fi
       run scaling_k1000 $PY experiments/bench_env.py --robots "$OUT/generated_1000" --envs 16384 --steps 20 \
-        --variants default --json "$OUT/scaling_k1000.json" ;;
+        --variants default --json "$OUT/scaling_k1000.json"
+      run plot_scaling $PY experiments/plot_scaling.py "$OUT"/scaling_*.json --out "$OUT/scaling.png" ;;
     profile)
       # 17 programs (2 shapes x 2 dtypes x 4 pieces + tasks) did not finish compiling in one
       # 9-minute call on an H100: the training shape only, float32 against bfloat16
