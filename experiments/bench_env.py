@@ -13,6 +13,9 @@ Variants (levers of the design note), each a row of the table:
                  max_geom_pairs, which is exact: see mmjax/template.py), MuJoCo's solver defaults
     nocap        the padded template colliding every pair of the union
     iterN        the padded template with N solver iterations (and N line-search iterations)
+    lsN          the padded template with MuJoCo's solver iterations but N line-search
+                 iterations (under vmap MJX's line search runs all of its iterations every solver
+                 iteration, where MuJoCo C stops when done: see BENCHMARKS.md)
     nativeiterN  the baseline with the same solver setting
     bucketsG     G templates (robots split by the number of torso children, as equal as it
                  gets), each stepped by its own compiled program on its share of the envs
@@ -128,9 +131,9 @@ def bench_native(robot, num_envs, steps, repeats, iterations=None):
     return _time(_rollout(step_fn, m.nu, num_envs, steps), data, repeats, aux=mx)
 
 
-def bench_template(template, num_envs, steps, repeats, iterations=None):
-    if iterations is not None:
-        template = _retemplate_solver(template, iterations)
+def bench_template(template, num_envs, steps, repeats, iterations=None, ls_iterations=None):
+    if iterations is not None or ls_iterations is not None:
+        template = _retemplate_solver(template, iterations, ls_iterations)
     K = template.num_robots
     idx = jnp.arange(num_envs) % K
     data = physics.batch_data(template, num_envs)
@@ -141,9 +144,13 @@ def bench_template(template, num_envs, steps, repeats, iterations=None):
     return _time(_rollout(step_fn, template.mj_model.nu, num_envs, steps), data, repeats, aux=(template.model, idx))
 
 
-def _retemplate_solver(template, iterations):
+def _retemplate_solver(template, iterations=None, ls_iterations=None):
     # opt.iterations is static in MJX: rebuild the stacked model with the new option.
-    opt = template.model.opt.replace(iterations=iterations, ls_iterations=iterations)
+    opt = template.model.opt
+    if iterations is not None:
+        opt = opt.replace(iterations=iterations, ls_iterations=iterations)
+    if ls_iterations is not None:
+        opt = opt.replace(ls_iterations=ls_iterations)
     model = template.model.replace(opt=opt)
     return type(template)(**{**template.__dict__, "model": model})
 
@@ -228,6 +235,8 @@ def main():
                 c, t, bad = bench_template(template, n, args.steps, args.repeats)
             elif v == "nocap":
                 c, t, bad = bench_template(build_template(robots, cap_self_pairs=False), n, args.steps, args.repeats)
+            elif v.startswith("ls"):
+                c, t, bad = bench_template(template, n, args.steps, args.repeats, ls_iterations=int(v[2:]))
             elif v.startswith("iter"):
                 c, t, bad = bench_template(template, n, args.steps, args.repeats, int(v[4:]))
             elif v.startswith("buckets"):
