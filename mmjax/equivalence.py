@@ -269,13 +269,16 @@ def check_template(
     float32: bool = True,
     rollout_steps: int = 50,
     solver_tolerance: float | None = SOLVER_TOLERANCE,
+    ls_iterations: int | None = None,
     progress: bool = False,
 ) -> list[RobotResult]:
     """Compares every robot of ``template`` with native MuJoCo (see the module docstring).
     Needs float64 (``jax_enable_x64``); the float32 figures are computed on cast copies.
     ``solver_tolerance`` replaces the constraint solver's tolerance on both sides (None: keep
     MuJoCo's 1e-8), so that the comparison measures the models, not where two Newton solvers
-    with different line searches happen to stop on a stiff contact state."""
+    with different line searches happen to stop on a stiff contact state. ``ls_iterations``
+    caps the template's line-search iterations (None: MuJoCo's 50; MuJoCo C keeps its own),
+    to check that a cap changes nothing."""
     import jax
     import jax.numpy as jnp
     import mujoco
@@ -295,6 +298,11 @@ def check_template(
         template = dataclasses.replace(
             template, model=template.model.replace(opt=opt.replace(tolerance=jnp.full_like(opt.tolerance, solver_tolerance)))
         )
+    if ls_iterations is not None:
+        if ls_iterations < 1:
+            raise ValueError(f"ls_iterations must be positive, got {ls_iterations}")
+        template = dataclasses.replace(template, model=template.model.replace(
+            opt=template.model.opt.replace(ls_iterations=ls_iterations)))
     natives, samples, index = [], [], []
     qpos_t, qvel_t, ctrl_t = np.zeros((K, S, m0.nq)), np.zeros((K, S, m0.nv)), np.zeros((K, S, m0.nu))
     for k, robot in enumerate(template.robots):
@@ -466,6 +474,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--no-float32", action="store_true", help="skip the float32 figures")
     p.add_argument("--solver-tolerance", type=float, default=SOLVER_TOLERANCE,
                    help="constraint solver tolerance on both sides (MuJoCo's default is 1e-8)")
+    p.add_argument("--ls-iterations", type=int, default=None,
+                   help="cap the template's line-search iterations (MuJoCo's default is 50)")
     p.add_argument("--drop-exclusions", action="store_true", help="the reference's contact rule")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.add_argument("--max-limbs", type=int, default=12, help="tokens per robot, torso included")
@@ -501,6 +511,9 @@ def _run(args) -> int:
     if args.states < 1:
         print("error: --states must be positive", file=sys.stderr)
         return 2
+    if args.ls_iterations is not None and args.ls_iterations < 1:
+        print("error: --ls-iterations must be positive", file=sys.stderr)
+        return 2
     results = check_template(
         template,
         num_states=args.states,
@@ -509,6 +522,7 @@ def _run(args) -> int:
         float32=not args.no_float32,
         rollout_steps=args.rollout_steps,
         solver_tolerance=args.solver_tolerance,
+        ls_iterations=args.ls_iterations,
         progress=not args.json,
     )
     wall = time.time() - t0

@@ -414,6 +414,8 @@ def run(cfg: Config, *, resume: bool = False, stop_after: int = 0, time_limit_mi
     saved_json = out_dir / "config.json"
     if resume and saved_json.exists() and "devices" not in json.loads(saved_json.read_text()).get("train", {}):
         cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, devices=1))  # saved before --devices
+    if resume and saved_json.exists() and "ls_iterations" not in json.loads(saved_json.read_text()).get("env", {}):
+        cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, ls_iterations=50))  # saved before the cap
     validate(cfg)
     # The run records the device count it uses (0 = all is resolved now), so a resume keeps it.
     num_devices = parallel.resolve_devices(cfg.train.devices)
@@ -436,6 +438,8 @@ def run(cfg: Config, *, resume: bool = False, stop_after: int = 0, time_limit_mi
         saved = load_json(out_dir / "config.json")
         allowed = dataclasses.replace(saved, ppo=dataclasses.replace(saved.ppo, total_env_steps=cfg.ppo.total_env_steps),
                                       train=cfg.train)
+        if "ls_iterations" not in json.loads((out_dir / "config.json").read_text()).get("env", {}):
+            allowed = dataclasses.replace(allowed, env=dataclasses.replace(allowed.env, ls_iterations=50))
         if "num_robots" not in json.loads((out_dir / "config.json").read_text()).get("model", {}):
             # a run saved before model.num_robots existed: the field is derived from the env
             allowed = dataclasses.replace(allowed, model=dataclasses.replace(allowed.model, num_robots=cfg.model.num_robots))

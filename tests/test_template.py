@@ -108,7 +108,10 @@ def test_template_rejects_too_many_limbs(two_robots):
 @pytest.mark.timeout(1200)
 def test_check_command_passes_on_sample(tmp_path):
     """``python -m mmjax.template check`` on the hand-written robots, two bundled generated ones
-    and, when present, two benchmark robots: one template, float64, 20 states per robot."""
+    and, when present, two benchmark robots: one template, float64, 20 states per robot, with
+    the env's line-search cap (EnvConfig.ls_iterations) on the template side."""
+    from mmjax.envs import EnvConfig
+
     folder = tmp_path / "robots"
     for sub in ("xml", "metadata"):
         (folder / sub).mkdir(parents=True)
@@ -121,7 +124,7 @@ def test_check_command_passes_on_sample(tmp_path):
                 shutil.copy(src / "metadata" / f"{name}.json", folder / "metadata")
     proc = subprocess.run(
         [sys.executable, "-m", "mmjax.template", "check", str(folder), "--states", "20", "--json",
-         "--rollout-steps", "0", "--no-float32"],
+         "--rollout-steps", "0", "--no-float32", "--ls-iterations", str(EnvConfig().ls_iterations)],
         capture_output=True, text=True, cwd=ROOT,
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]

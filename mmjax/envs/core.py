@@ -64,6 +64,15 @@ class EnvConfig:
     min(num_envs, max(8, num_envs // 16)). Envs finishing beyond it in one step keep their
     previous terrain (counted in ``info['terrain_reused']``)."""
 
+    ls_iterations: int = 10
+    """Line-search iterations of the constraint solver per solver iteration (MuJoCo's default
+    is 50). Under vmap MJX's line search runs all of them on every solver iteration (its loop
+    over the batch becomes a select), where MuJoCo C stops when done: in 240 000 substeps of
+    random actions on the 100 benchmark robots C never took more than 10 line-search
+    evaluations, and the template passes the equivalence check against C unchanged at 4 or 10
+    (BENCHMARKS.md, "Solver line search"). 10 is that much faster and changes nothing measured;
+    50 is MuJoCo's setting."""
+
     renormalize_reset_quat: bool = True
     """§5.7 / quirk 9. The reference adds the reset noise to the torso quaternion and does not
     renormalise it. True: the quaternion is renormalised after the noise."""
@@ -116,6 +125,8 @@ class EnvConfig:
             raise ValueError(f"unknown task {self.task!r}; expected one of {TASKS}")
         if self.num_envs < 1 or self.frame_skip < 1 or self.episode_length < 1:
             raise ValueError("num_envs, frame_skip and episode_length must be positive")
+        if self.ls_iterations < 1:
+            raise ValueError(f"ls_iterations must be positive, got {self.ls_iterations}")
 
 
 @flax.struct.dataclass
@@ -178,7 +189,8 @@ class Env:
         self._act_pad = jnp.asarray(~maps.joint_mask.reshape(maps.joint_mask.shape[0], -1))
         self._qmask, self._vmask = jnp.asarray(maps.qpos_mask), jnp.asarray(maps.qvel_mask)
         self._h0 = jnp.asarray([r.torso_height - 0.2 for r in template.robots], jnp.float32)
-        stacked = template.model
+        # opt.ls_iterations is a static field of the MJX model (it sizes the line-search scan)
+        stacked = template.model.replace(opt=template.model.opt.replace(ls_iterations=config.ls_iterations))
         if self.spec is not None:  # per-env elevation data replaces the template's
             stacked = stacked.replace(hfield_data=jnp.zeros((self.num_robots, 0), stacked.hfield_data.dtype))
         self._stacked = stacked
