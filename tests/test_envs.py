@@ -393,3 +393,17 @@ def test_profile_terrain_counts_the_hfield_collision_work(ft, vt):
     pairs, prisms = mod.hfield_work(env)
     assert pairs == len(touching) > 0
     assert prisms == expected
+
+
+def test_line_search_cap_covers_what_mujoco_c_needs(robots):
+    """experiments/solver_stats.py: on random-action episodes MuJoCo C (which stops its line
+    search when done) never needs more evaluations than the env's cap (EnvConfig.ls_iterations)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("solver_stats", HERE.parent / "experiments" / "solver_stats.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    for robot in robots:
+        niter, neval = mod.robot_counts(robot, episodes=1, steps=100, rng=np.random.default_rng(0))
+        assert len(niter) == 100 * mod.FRAME_SKIP and niter.max() >= 1  # contacts: the solver ran
+        assert 1 <= neval.max() <= EnvConfig().ls_iterations
