@@ -8,6 +8,8 @@
 #   template     padding statistics of the template                      (CPU, seconds)
 #   equivalence  template vs native MuJoCo on every robot                (CPU, ~5 min per 100 robots)
 #   terrain      MJX vs MuJoCo C contacts on generated terrain, per task (CPU, minutes)
+#   solver       what C's solver / line search need, the template check with the env's line-search
+#                cap, and the padded batch with MuJoCo's 50 vs 10 line-search iterations
 #   env          padded 100-robot batch vs native MJX on the largest robot, 4k-64k envs
 #   scaling      env steps/s vs number of envs (1k-64k) and vs K robots (10, 100, 1000 generated)
 #   profile      where an iteration's time goes (rollout / update / iteration, float32 vs
@@ -64,6 +66,11 @@ for section in "${sections[@]}"; do
       for task in vt obstacles cylinders escape; do
         run "terrain_$task" $PY -m mmjax.envs check-terrain --task "$task" --robots "$ROBOTS" --envs 8 --steps 40
       done ;;
+    solver)
+      run solver_stats $PY experiments/solver_stats.py --robots "$ROBOTS"
+      run solver_check $PY -m mmjax.template check "$ROBOTS" --no-float32 --rollout-steps 0 --ls-iterations 10
+      run solver_env $PY experiments/bench_env.py --robots "$ROBOTS" --envs 16384 --steps 10 --repeats 2 \
+        --variants default ls10 --json "$OUT/solver_env.json" ;;
     env)
       run env $PY experiments/bench_env.py --robots "$ROBOTS" --envs 4096 16384 65536 --steps 20 \
         --variants native default --json "$OUT/env.json" ;;
