@@ -17,7 +17,7 @@ import os
 import sys
 import warnings
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -218,12 +218,65 @@ def plot_curve(out_dir: str | Path, path: str | Path | None = None) -> Path:
     return path
 
 
+def plot_comparison(runs: Sequence[str | Path], path: str | Path, labels: Sequence[str] | None = None,
+                    title: str = "") -> Path:
+    """Mean return over robots of several runs against env steps and against wall time (the
+    runs' own ``time_s``: setup and compile excluded, sessions of a resumed run summed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = list(labels) if labels else [Path(r).name for r in runs]
+    if len(labels) != len(runs):
+        raise ValueError(f"{len(runs)} runs but {len(labels)} labels")
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    for run, label in zip(runs, labels):
+        _, rows = read_csv(Path(run) / "metrics.csv")
+        col = lambda name: np.array([r.get(name, np.nan) for r in rows], float)  # noqa: E731
+        ax1.plot(col("env_steps"), col("mean_return"), label=label)
+        ax2.plot(col("time_s") / 60.0, col("mean_return"), label=label)
+    ax1.set_xlabel("env steps")
+    ax2.set_xlabel("training minutes (iterations only)")
+    for ax in (ax1, ax2):
+        ax.set_ylabel("mean return over robots")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
 def main(argv: list[str] | None = None) -> int:
+    import argparse
+
     argv = sys.argv[1:] if argv is None else argv
-    if len(argv) != 2 or argv[0] != "plot":
-        print("usage: python -m mmjax.metrics plot OUT_DIR", file=sys.stderr)
+    p = argparse.ArgumentParser(prog="python -m mmjax.metrics", description="Plots of training runs.")
+    sub = p.add_subparsers(dest="command", required=True)
+    one = sub.add_parser("plot", help="redraw OUT_DIR/curve.png")
+    one.add_argument("out_dir")
+    many = sub.add_parser("compare", help="mean return of several runs against env steps and time")
+    many.add_argument("runs", nargs="+", help="training output folders")
+    many.add_argument("--out", required=True, help="PNG to write")
+    many.add_argument("--labels", nargs="+", default=None)
+    many.add_argument("--title", default="")
+    args = p.parse_args(argv)
+    runs = [args.out_dir] if args.command == "plot" else args.runs
+    missing = [r for r in runs if not (Path(r) / "metrics.csv").is_file()]
+    if missing:
+        print(f"error: no metrics.csv in {', '.join(map(str, missing))}", file=sys.stderr)
         return 2
-    print(plot_curve(argv[1]))
+    if args.command == "plot":
+        print(plot_curve(args.out_dir))
+        return 0
+    try:
+        print(plot_comparison(args.runs, args.out, args.labels, args.title))
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     return 0
 
 

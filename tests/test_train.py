@@ -204,6 +204,14 @@ def test_output_layout_and_resume_equals_uninterrupted(tmp_path):
     same_rows(rows, split_rows)
     assert [s["iterations"] for s in json.loads((split / "summary.json").read_text())] == [[0, n], [n, n + m]]
 
+    from mmjax.metrics import main as metrics_main
+
+    png = tmp_path / "compare.png"
+    assert metrics_main(["compare", str(full), str(split), "--labels", "full", "split", "--out", str(png)]) == 0
+    assert png.stat().st_size > 0
+    assert metrics_main(["compare", str(full), str(split), "--labels", "one", "--out", str(png)]) == 2
+    assert metrics_main(["compare", str(tmp_path / "nothing"), "--out", str(png)]) == 2
+
 
 def _complete_checkpoints(out: Path) -> list[int]:
     d = out / "checkpoints"
