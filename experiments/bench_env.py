@@ -17,6 +17,7 @@ Variants (levers of the design note), each a row of the table:
                  iterations (under vmap MJX's line search runs all of its iterations every solver
                  iteration, where MuJoCo C stops when done: see BENCHMARKS.md)
     nativeiterN  the baseline with the same solver setting
+    nativelsN    the baseline with N line-search iterations (the fair pair of lsN)
     bucketsG     G templates (robots split by the number of torso children, as equal as it
                  gets), each stepped by its own compiled program on its share of the envs
 """
@@ -107,15 +108,17 @@ def _time(fn, data, repeats: int, aux=()):
     return compile_s, statistics.median(times), _nonfinite(out)
 
 
-def _with_solver(m: mujoco.MjModel, iterations: int | None) -> mujoco.MjModel:
+def _with_solver(m: mujoco.MjModel, iterations: int | None, ls_iterations: int | None = None) -> mujoco.MjModel:
     if iterations is not None:
         m.opt.iterations = iterations
         m.opt.ls_iterations = iterations
+    if ls_iterations is not None:
+        m.opt.ls_iterations = ls_iterations
     return m
 
 
-def bench_native(robot, num_envs, steps, repeats, iterations=None):
-    m = _with_solver(mujoco.MjModel.from_xml_string(native_mjcf(robot, ground_z=1.0)), iterations)
+def bench_native(robot, num_envs, steps, repeats, iterations=None, ls_iterations=None):
+    m = _with_solver(mujoco.MjModel.from_xml_string(native_mjcf(robot, ground_z=1.0)), iterations, ls_iterations)
     mx = mjx.put_model(m)
     d0 = mjx.make_data(m)
     data = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_envs,) + x.shape), d0)
@@ -229,6 +232,8 @@ def main():
             sizes = ""
             if v == "native":
                 c, t, bad = bench_native(largest, n, args.steps, args.repeats)
+            elif v.startswith("nativels"):
+                c, t, bad = bench_native(largest, n, args.steps, args.repeats, ls_iterations=int(v[8:]))
             elif v.startswith("nativeiter"):
                 c, t, bad = bench_native(largest, n, args.steps, args.repeats, int(v[10:]))
             elif v == "default":
