@@ -397,6 +397,17 @@ def _progress(total: int, initial: int, enabled: bool):
                 file=sys.stderr, mininterval=1.0)
 
 
+def saved_before_fields(cfg: Config, saved: dict) -> Config:
+    """cfg with the values a run saved (`saved`, its config.json) before a field existed
+    actually used, where they differ from the field's default: one device before --devices, and
+    MuJoCo's 50 line-search iterations before env.ls_iterations."""
+    if "devices" not in saved.get("train", {}):
+        cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, devices=1))
+    if "ls_iterations" not in saved.get("env", {}):
+        cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, ls_iterations=50))
+    return cfg
+
+
 def run(cfg: Config, *, resume: bool = False, stop_after: int = 0, time_limit_min: float = 0.0,
         out=print) -> dict:
     """Train (or, with resume, continue) the run configured by `cfg` in cfg.train.out.
@@ -412,10 +423,8 @@ def run(cfg: Config, *, resume: bool = False, stop_after: int = 0, time_limit_mi
 
     out_dir = Path(cfg.train.out) if cfg.train.out else default_out_dir()
     saved_json = out_dir / "config.json"
-    if resume and saved_json.exists() and "devices" not in json.loads(saved_json.read_text()).get("train", {}):
-        cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, devices=1))  # saved before --devices
-    if resume and saved_json.exists() and "ls_iterations" not in json.loads(saved_json.read_text()).get("env", {}):
-        cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, ls_iterations=50))  # saved before the cap
+    if resume and saved_json.exists():
+        cfg = saved_before_fields(cfg, json.loads(saved_json.read_text()))
     validate(cfg)
     # The run records the device count it uses (0 = all is resolved now), so a resume keeps it.
     num_devices = parallel.resolve_devices(cfg.train.devices)
@@ -438,8 +447,7 @@ def run(cfg: Config, *, resume: bool = False, stop_after: int = 0, time_limit_mi
         saved = load_json(out_dir / "config.json")
         allowed = dataclasses.replace(saved, ppo=dataclasses.replace(saved.ppo, total_env_steps=cfg.ppo.total_env_steps),
                                       train=cfg.train)
-        if "ls_iterations" not in json.loads((out_dir / "config.json").read_text()).get("env", {}):
-            allowed = dataclasses.replace(allowed, env=dataclasses.replace(allowed.env, ls_iterations=50))
+        allowed = saved_before_fields(allowed, json.loads((out_dir / "config.json").read_text()))
         if "num_robots" not in json.loads((out_dir / "config.json").read_text()).get("model", {}):
             # a run saved before model.num_robots existed: the field is derived from the env
             allowed = dataclasses.replace(allowed, model=dataclasses.replace(allowed.model, num_robots=cfg.model.num_robots))

@@ -282,3 +282,11 @@ def test_real_env_smoke(tmp_path):
     _, rows = read_csv(out / "metrics.csv")
     assert [r["iteration"] for r in rows] == [1, 2]
     assert np.isfinite(rows[-1]["loss"])
+
+
+def test_runs_saved_before_a_field_resume_with_what_they_used():
+    cfg = C.Config()
+    old = train.saved_before_fields(cfg, {"train": {}, "env": {}})
+    assert old.env.ls_iterations == 50 and old.train.devices == 1  # MuJoCo's line search, one device
+    saved = {"train": {"devices": cfg.train.devices}, "env": {"ls_iterations": cfg.env.ls_iterations}}
+    assert train.saved_before_fields(cfg, saved) == cfg
