@@ -423,8 +423,10 @@ def run(cfg: Config, *, resume: bool = False, stop_after: int = 0, time_limit_mi
 
     out_dir = Path(cfg.train.out) if cfg.train.out else default_out_dir()
     saved_json = out_dir / "config.json"
-    if resume and saved_json.exists():
-        cfg = saved_before_fields(cfg, json.loads(saved_json.read_text()))
+    # read once: what the resumed run saved, before this session writes its own config.json
+    saved_raw = json.loads(saved_json.read_text()) if resume and saved_json.exists() else None
+    if saved_raw is not None:
+        cfg = saved_before_fields(cfg, saved_raw)
     validate(cfg)
     # The run records the device count it uses (0 = all is resolved now), so a resume keeps it.
     num_devices = parallel.resolve_devices(cfg.train.devices)
@@ -444,11 +446,11 @@ def run(cfg: Config, *, resume: bool = False, stop_after: int = 0, time_limit_mi
     env, cfg, robot_names = build_env(cfg, num_devices)
     out_dir.mkdir(parents=True, exist_ok=True)
     if resume:
-        saved = load_json(out_dir / "config.json")
+        saved = load_json(saved_json)
         allowed = dataclasses.replace(saved, ppo=dataclasses.replace(saved.ppo, total_env_steps=cfg.ppo.total_env_steps),
                                       train=cfg.train)
-        allowed = saved_before_fields(allowed, json.loads((out_dir / "config.json").read_text()))
-        if "num_robots" not in json.loads((out_dir / "config.json").read_text()).get("model", {}):
+        allowed = saved_before_fields(allowed, saved_raw)
+        if "num_robots" not in saved_raw.get("model", {}):
             # a run saved before model.num_robots existed: the field is derived from the env
             allowed = dataclasses.replace(allowed, model=dataclasses.replace(allowed.model, num_robots=cfg.model.num_robots))
         if allowed != cfg:

@@ -350,12 +350,14 @@ def test_terrain_batch_that_cannot_fit_is_refused_with_the_largest_that_does():
         T.check_terrain_memory(T.spec_for("vt"), 65536, bytes_limit=80 * 2**30)
 
 
-def test_rollout_command_bad_arguments(tmp_path, ft):
-    from mmjax.envs.__main__ import main
-
-    assert ft[0]._stacked.opt.ls_iterations == EnvConfig().ls_iterations  # the env steps with the cap
+def test_env_steps_with_the_line_search_cap(ft):
+    assert ft[0]._stacked.opt.ls_iterations == EnvConfig().ls_iterations
     with pytest.raises(ValueError, match="ls_iterations must be positive"):
         EnvConfig(ls_iterations=0).validate()
+
+
+def test_rollout_command_bad_arguments(tmp_path):
+    from mmjax.envs.__main__ import main
 
     assert main(["rollout", "--task", "ft", "--robots", str(tmp_path / "missing"), "--envs", "2", "--steps", "2"]) == 2
     assert main(["rollout", "--task", "ft", "--robots", str(HERE / "robots"), "--envs", "0", "--steps", "2"]) == 2
