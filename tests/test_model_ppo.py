@@ -422,3 +422,32 @@ def test_ppo_learns_token_reach():
     assert np.mean(rewards[-5:]) > -0.5, rewards
     # Balancing: robot 0's 5-step episodes vs 8-step time limits -> P = (1.6, 1, 1) / 3.6.
     np.testing.assert_allclose(metrics["robot_probs"], [1.6 / 3.6, 1 / 3.6, 1 / 3.6], rtol=1e-5)
+
+
+def test_bench_model_flop_count_matches_the_hand_count():
+    """experiments/bench_model.py's FLOPs (XLA's cost analysis of one step) against the count
+    BENCHMARKS' floors use: a forward is 2 x tokens x matmul weights per network (attention's
+    12 x 12 products add ~1 %), a gradient step ~3 forwards."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "experiments" / "bench_model.py"
+    spec = importlib.util.spec_from_file_location("bench_model", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    cfg = ModelConfig()
+    d, f, L = cfg.d_model, cfg.ffn_dim, cfg.max_limbs
+    per_layer = d * 3 * d + d * d + d * f + f * d  # in_proj, out_proj, FFN
+    weights = cfg.num_layers * per_layer + cfg.token_dim * d + d * 2  # + embedding, decoder
+    hand_forward = 2 * 2 * L * weights  # both networks, per sample
+    batch = 8
+    progs = bench.programs(cfg, batch=batch, rollout_batch=batch, steps=2)
+    forward, forward_args, _, _ = progs["forward"]
+    _, step_args, steps, one_step = progs["step"]
+    assert steps == 2
+    forward_flops = bench.flops_of(forward, forward_args) / batch
+    step_flops = bench.flops_of(one_step, step_args) / batch
+    assert 0.98 < forward_flops / hand_forward < 1.08, (forward_flops, hand_forward)
+    assert 2.5 < step_flops / forward_flops < 3.5, step_flops / forward_flops
+    with pytest.raises(ValueError, match="unknown variant"):
+        bench.model_config("fp8", cfg)

@@ -1,0 +1,159 @@
+"""The model side of an iteration alone: is the Transformer's PPO step bound by its matmuls?
+
+    python experiments/bench_model.py [--batch 5120] [--rollout-batch 2048] [--steps 16] \
+        [--variants highest default bf16 nodrop]
+
+Times, on random tokens of the default config's shapes (12 tokens of 52 features, some padded),
+(a) ``forward``: actor + critic on a rollout batch, the policy call of one env step, and
+(b) ``step``: one gradient step of both networks (value-and-grad of a loss of every output,
+plain SGD so XLA cannot drop it) on a PPO minibatch, `--steps` of them in one `lax.scan` so the
+launch cost is spread. Variants: ``highest`` f32 matmuls at full precision
+(`jax.default_matmul_precision("highest")`), ``default`` JAX's default precision (on NVIDIA
+Ampere and later float32 matmuls may run as TF32 on tensor cores), ``bf16``
+(`ModelConfig.matmul_dtype = "bfloat16"`, float32 accumulation), ``nodrop`` default precision
+without the embedding dropout (what its per-sample masks cost). FLOPs are XLA's
+`cost_analysis()` of each compiled program; the rate is FLOPs / median seconds.
+
+If the rate at ``default`` is far below the card's TF32 / float32 peak and ``bf16`` gains
+little, the step is bound by something other than matmul throughput (elementwise work, memory
+traffic, small per-head attention products).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from mmjax import config as C  # noqa: E402
+from mmjax.model import ActorCritic, apply_model, init_params  # noqa: E402
+
+VARIANTS = ("highest", "default", "bf16", "nodrop")
+
+
+def model_config(variant: str, base: C.ModelConfig) -> C.ModelConfig:
+    if variant == "bf16":
+        return dataclasses.replace(base, matmul_dtype="bfloat16")
+    if variant == "nodrop":
+        return dataclasses.replace(base, embed_dropout=0.0)
+    if variant in ("highest", "default"):
+        return base
+    raise ValueError(f"unknown variant {variant!r}; choose from {VARIANTS}")
+
+
+def random_inputs(cfg: C.ModelConfig, batch: int, key):
+    """Tokens ~ N(0, 1) and a padding mask with 1 to L real tokens per sample (real first)."""
+    k_tok, k_len = jax.random.split(key)
+    tokens = jax.random.normal(k_tok, (batch, cfg.max_limbs, cfg.token_dim), jnp.float32)
+    num_real = jax.random.randint(k_len, (batch, 1), 1, cfg.max_limbs + 1)
+    mask = jnp.arange(cfg.max_limbs)[None, :] >= num_real
+    return tokens, mask
+
+
+def programs(cfg: C.ModelConfig, batch: int, rollout_batch: int, steps: int):
+    """{'forward': (fn, args), 'step': (fn, args)} for one model config."""
+    model = ActorCritic(cfg)
+    params = init_params(model, jax.random.key(0))
+    uses_dropout = cfg.uses_dropout
+
+    def forward(params, tokens, mask, key):
+        keys = jax.random.split(key, tokens.shape[0]) if uses_dropout else None
+        mean, _, value = apply_model(model, params, tokens, mask, None, keys)
+        return mean, value
+
+    def loss(params, tokens, mask, key):
+        mean, value = forward(params, tokens, mask, key)
+        return jnp.mean(jnp.square(mean)) + jnp.mean(jnp.square(value))
+
+    def sgd_step(params, tokens, mask, key):
+        g = jax.grad(loss)(params, tokens, mask, key)
+        return jax.tree_util.tree_map(lambda a, b: a - 1e-6 * b, params, g)
+
+    def train_steps(params, tokens, mask, key):
+        body = lambda p, k: (sgd_step(p, tokens, mask, k), None)
+        return jax.lax.scan(body, params, jax.random.split(key, steps))[0]
+
+    roll_in = random_inputs(cfg, rollout_batch, jax.random.key(1))
+    mb_in = random_inputs(cfg, batch, jax.random.key(2))
+    # (timed fn, its args, steps per call, one step's fn for the FLOP count: XLA's cost
+    # analysis counts a loop body once)
+    return {
+        "forward": (forward, (params, *roll_in, jax.random.key(3)), 1, forward),
+        "step": (train_steps, (params, *mb_in, jax.random.key(4)), steps, sgd_step),
+    }
+
+
+def flops_of(fn, args) -> float:
+    analysis = jax.jit(fn).lower(*args).compile().cost_analysis()
+    if isinstance(analysis, (list, tuple)):  # older jax: one dict per computation
+        analysis = analysis[0] if analysis else {}
+    return float((analysis or {}).get("flops", float("nan")))
+
+
+def time_program(fn, args, repeats: int):
+    t0 = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    jax.block_until_ready(compiled(*args))
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        times.append(time.perf_counter() - t)
+    return compiled, compile_s, statistics.median(times)
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--batch", type=int, default=5120, help="minibatch of one gradient step (PPO.BATCH_SIZE)")
+    p.add_argument("--rollout-batch", type=int, default=2048, help="envs of one policy call")
+    p.add_argument("--steps", type=int, default=16, help="gradient steps per timed call (one epoch)")
+    p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--json", default=None)
+    args = p.parse_args()
+    for name, value in (("batch", args.batch), ("rollout-batch", args.rollout_batch), ("steps", args.steps),
+                        ("repeats", args.repeats)):
+        if value < 1:
+            p.error(f"--{name} must be >= 1, got {value}")
+
+    device = jax.devices()[0]
+    print(f"device: {device.device_kind} ({jax.default_backend()}), jax {jax.__version__}")
+    print(f"{'variant':<9} {'piece':<8} {'samples':>8} {'compile s':>9} {'ms/call':>9} {'ms/step':>9} "
+          f"{'GFLOP/step':>10} {'TFLOP/s':>8}")
+    rows = []
+    base = C.default().model
+    for variant in args.variants:
+        cfg = model_config(variant, base)
+        precision = "highest" if variant == "highest" else None
+        with jax.default_matmul_precision(precision):
+            for piece, (fn, fn_args, steps, one_step) in programs(
+                    cfg, args.batch, args.rollout_batch, args.steps).items():
+                _, compile_s, seconds = time_program(fn, fn_args, args.repeats)
+                flops = flops_of(one_step, fn_args)
+                per_step = seconds / steps
+                samples = fn_args[1].shape[0]
+                row = dict(variant=variant, piece=piece, samples=samples, compile_s=compile_s,
+                           ms_per_call=1e3 * seconds, ms_per_step=1e3 * per_step, gflop_per_step=flops / 1e9,
+                           tflop_per_s=flops / per_step / 1e12)
+                rows.append(row)
+                print(f"{variant:<9} {piece:<8} {samples:>8} {compile_s:>9.1f} {row['ms_per_call']:>9.2f} "
+                      f"{row['ms_per_step']:>9.2f} {row['gflop_per_step']:>10.1f} {row['tflop_per_s']:>8.2f}",
+                      flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps(dict(
+            device=device.device_kind, backend=jax.default_backend(), jax=jax.__version__,
+            date=datetime.date.today().isoformat(), argv=sys.argv, rows=rows), indent=1))
+
+
+if __name__ == "__main__":
+    main()
