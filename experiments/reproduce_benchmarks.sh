@@ -12,12 +12,14 @@
 #                cap, and the padded batch with MuJoCo's 50 vs 10 line-search iterations
 #   env          padded 100-robot batch vs native MJX on the largest robot, 4k-64k envs
 #   scaling      env steps/s vs number of envs (1k-64k) and vs K robots (10, 100, 1000 generated)
+#   model        the model side alone: forward and gradient step at full f32 precision, JAX's
+#                default precision, bf16, no dropout, with XLA's FLOPs and the achieved rate
 #   profile      where an iteration's time goes (rollout / update / iteration, float32 vs
 #                bfloat16, PROFILE_SHAPES) and env-only steps/s of every task, one process each
 #   train        the default training run on the robots, TIME_MIN minutes
 #   baselines    MetaMorph vs MLP vs GNN vs NM at an equal budget of BUDGET env steps
 #   zeroshot     the trained run on the test robots and the six variant kinds
-# "all" = env scaling profile train baselines zeroshot (the accelerator sections).
+# "all" = env scaling model profile train baselines zeroshot (the accelerator sections).
 #
 # Variables: ROBOTS (training robots; default the unimals_100 benchmark files when present, else
 # the bundled robots), OUT (default bench_out), TIME_MIN (train, default 8), BUDGET (baselines,
@@ -49,7 +51,7 @@ export XLA_PYTHON_CLIENT_PREALLOCATE=${XLA_PYTHON_CLIENT_PREALLOCATE:-false}
 PY=${PYTHON:-python}
 sections=("$@")
 if [[ ${#sections[@]} -eq 0 || "${sections[0]}" == all ]]; then
-  sections=(env scaling profile train baselines zeroshot)
+  sections=(env scaling model profile train baselines zeroshot)
 fi
 
 run() {  # run NAME CMD...: echo the command, tee its output to OUT/NAME.log
@@ -88,6 +90,7 @@ for section in "${sections[@]}"; do
       run scaling_k1000 $PY experiments/bench_env.py --robots "$OUT/generated_1000" --envs 16384 --steps 20 \
         --variants default --json "$OUT/scaling_k1000.json"
       run plot_scaling $PY experiments/plot_scaling.py "$OUT"/scaling_*.json --out "$OUT/scaling.png" ;;
+    model) run model $PY experiments/bench_model.py --json "$OUT/bench_model.json" ;;
     profile)
       # 17 programs (2 shapes x 2 dtypes x 4 pieces + tasks) did not finish compiling in one
       # 9-minute call on an H100: the training shape only, float32 against bfloat16
