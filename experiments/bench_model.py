@@ -25,7 +25,6 @@ import argparse
 import dataclasses
 import datetime
 import json
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -34,8 +33,10 @@ import jax
 import jax.numpy as jnp
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 from mmjax import config as C  # noqa: E402
 from mmjax.model import ActorCritic, apply_model, init_params  # noqa: E402
+from profile_iteration import median_call_s  # noqa: E402
 
 VARIANTS = ("highest", "default", "bf16", "nodrop")
 
@@ -100,16 +101,11 @@ def flops_of(fn, args) -> float:
 
 
 def time_program(fn, args, repeats: int):
+    """(compile seconds, median seconds of a call after a warm-up, under the bench lock)."""
     t0 = time.perf_counter()
     compiled = jax.jit(fn).lower(*args).compile()
     compile_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(*args))
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(compiled(*args))
-        times.append(time.perf_counter() - t)
-    return compiled, compile_s, statistics.median(times)
+    return compile_s, median_call_s(compiled, args, repeats)
 
 
 def main():
@@ -138,7 +134,7 @@ def main():
         with jax.default_matmul_precision(precision):
             for piece, (fn, fn_args, steps, one_step) in programs(
                     cfg, args.batch, args.rollout_batch, args.steps).items():
-                _, compile_s, seconds = time_program(fn, fn_args, args.repeats)
+                compile_s, seconds = time_program(fn, fn_args, args.repeats)
                 flops = flops_of(one_step, fn_args)
                 per_step = seconds / steps
                 samples = fn_args[1].shape[0]
