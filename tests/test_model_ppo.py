@@ -391,10 +391,14 @@ def test_update_reference_mode_and_kl_early_stop():
 # ------------------------------------------------------------------------------ learning
 
 
-def test_ppo_learns_token_reach():
+@pytest.mark.parametrize("matmul_dtype", ["float32", "bfloat16"])
+def test_ppo_learns_token_reach(matmul_dtype):
+    """PPO learns the toy task; with bf16 matmul operands (the GPU speed option) as well, to the
+    same bar: the stability check of that option."""
     num_iters = 20
     cfg = Config(
-        model=ModelConfig(d_model=32, num_layers=1, num_heads=2, ffn_dim=64, max_limbs=5, action_std=0.5),
+        model=ModelConfig(d_model=32, num_layers=1, num_heads=2, ffn_dim=64, max_limbs=5, action_std=0.5,
+                          matmul_dtype=matmul_dtype),
         ppo=PPOConfig(num_envs=64, rollout_steps=16, total_env_steps=64 * 16 * num_iters, epochs=4,
                       minibatch_size=256, learning_rate=1e-3),
         balance=BalanceConfig(warmup_iters=3, max_episode_length=8, seed_episodes=2),
