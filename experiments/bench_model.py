@@ -61,7 +61,9 @@ def random_inputs(cfg: C.ModelConfig, batch: int, key):
 
 
 def programs(cfg: C.ModelConfig, batch: int, rollout_batch: int, steps: int):
-    """{'forward': (fn, args), 'step': (fn, args)} for one model config."""
+    """{'forward' | 'step': (timed fn, its args, steps per call, fn of one step or None)} for one
+    model config. The one-step fn is what the FLOPs are counted on: XLA's cost analysis counts a
+    loop body once. None: the timed program is one step (its compiled program is counted)."""
     model = ActorCritic(cfg)
     params = init_params(model, jax.random.key(0))
     uses_dropout = cfg.uses_dropout
@@ -85,27 +87,31 @@ def programs(cfg: C.ModelConfig, batch: int, rollout_batch: int, steps: int):
 
     roll_in = random_inputs(cfg, rollout_batch, jax.random.key(1))
     mb_in = random_inputs(cfg, batch, jax.random.key(2))
-    # (timed fn, its args, steps per call, one step's fn for the FLOP count: XLA's cost
-    # analysis counts a loop body once)
     return {
-        "forward": (forward, (params, *roll_in, jax.random.key(3)), 1, forward),
+        "forward": (forward, (params, *roll_in, jax.random.key(3)), 1, None),
         "step": (train_steps, (params, *mb_in, jax.random.key(4)), steps, sgd_step),
     }
 
 
-def flops_of(fn, args) -> float:
-    analysis = jax.jit(fn).lower(*args).compile().cost_analysis()
+def compile_program(fn, args):
+    return jax.jit(fn).lower(*args).compile()
+
+
+def flops_of(compiled) -> float:
+    """XLA's FLOP count of a compiled program."""
+    analysis = compiled.cost_analysis()
     if isinstance(analysis, (list, tuple)):  # older jax: one dict per computation
         analysis = analysis[0] if analysis else {}
     return float((analysis or {}).get("flops", float("nan")))
 
 
 def time_program(fn, args, repeats: int):
-    """(compile seconds, median seconds of a call after a warm-up, under the bench lock)."""
+    """(compiled program, compile seconds, median seconds of a call after a warm-up, under the
+    bench lock)."""
     t0 = time.perf_counter()
-    compiled = jax.jit(fn).lower(*args).compile()
+    compiled = compile_program(fn, args)
     compile_s = time.perf_counter() - t0
-    return compile_s, median_call_s(compiled, args, repeats)
+    return compiled, compile_s, median_call_s(compiled, args, repeats)
 
 
 def main():
@@ -134,8 +140,8 @@ def main():
         with jax.default_matmul_precision(precision):
             for piece, (fn, fn_args, steps, one_step) in programs(
                     cfg, args.batch, args.rollout_batch, args.steps).items():
-                compile_s, seconds = time_program(fn, fn_args, args.repeats)
-                flops = flops_of(one_step, fn_args)
+                compiled, compile_s, seconds = time_program(fn, fn_args, args.repeats)
+                flops = flops_of(compiled if one_step is None else compile_program(one_step, fn_args))
                 per_step = seconds / steps
                 samples = fn_args[1].shape[0]
                 row = dict(variant=variant, piece=piece, samples=samples, compile_s=compile_s,

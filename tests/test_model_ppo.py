@@ -446,11 +446,11 @@ def test_bench_model_flop_count_matches_the_hand_count():
     hand_forward = 2 * 2 * L * weights  # both networks, per sample
     batch = 8
     progs = bench.programs(cfg, batch=batch, rollout_batch=batch, steps=2)
-    forward, forward_args, _, _ = progs["forward"]
+    forward, forward_args, _, forward_step = progs["forward"]
     _, step_args, steps, one_step = progs["step"]
-    assert steps == 2
-    forward_flops = bench.flops_of(forward, forward_args) / batch
-    step_flops = bench.flops_of(one_step, step_args) / batch
+    assert steps == 2 and forward_step is None  # the forward program is one step
+    forward_flops = bench.flops_of(bench.compile_program(forward, forward_args)) / batch
+    step_flops = bench.flops_of(bench.compile_program(one_step, step_args)) / batch
     assert 0.98 < forward_flops / hand_forward < 1.08, (forward_flops, hand_forward)
     assert 2.5 < step_flops / forward_flops < 3.5, step_flops / forward_flops
     with pytest.raises(ValueError, match="unknown variant"):
