@@ -75,3 +75,27 @@ def test_modules_import_only_downwards():
                 upward.append(f"{me} (layer {mine}) imports {dep} (layer {theirs})")
     assert not unplaced, f"modules without a layer (add them to docs/architecture.md and LAYERS): {sorted(set(unplaced))}"
     assert not upward, "imports against the direction of docs/architecture.md:\n  " + "\n  ".join(upward)
+
+
+def test_import_turns_off_cpu_fusion_emitters_and_keeps_the_users_flags():
+    """``import mmjax`` adds --xla_cpu_use_fusion_emitters=false to XLA_FLAGS (BENCHMARKS.md, "CPU:
+    XLA fusion emitters"), keeps the flags already there, and leaves a user's own setting alone."""
+    import os
+    import subprocess
+    import sys
+
+    code = "import mmjax, os; print(os.environ['XLA_FLAGS'])"
+    root = Path(__file__).resolve().parents[1]
+
+    def flags_after_import(xla_flags):
+        env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+        if xla_flags is not None:
+            env["XLA_FLAGS"] = xla_flags
+        out = subprocess.run([sys.executable, "-c", code], env=env, cwd=root, capture_output=True, text=True,
+                             check=True)
+        return out.stdout.split()
+
+    assert flags_after_import(None) == ["--xla_cpu_use_fusion_emitters=false"]
+    assert flags_after_import("--xla_force_host_platform_device_count=2") == [
+        "--xla_force_host_platform_device_count=2", "--xla_cpu_use_fusion_emitters=false"]
+    assert flags_after_import("--xla_cpu_use_fusion_emitters=true") == ["--xla_cpu_use_fusion_emitters=true"]
