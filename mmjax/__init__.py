@@ -1,16 +1,29 @@
 """mmjax: MetaMorph universal controllers, trained end to end on device with JAX and MJX."""
 
 import contextlib as _contextlib
+import importlib.metadata as _metadata
 import io as _io
 import os as _os
 
-# XLA's CPU fusion emitters compile MJX's body-tree kinematics of some templates into code ~400x
-# slower than XLA's older CPU fusion path, and slow every CPU compile (BENCHMARKS.md, "CPU: XLA
-# fusion emitters"). The flag only reaches the CPU backend and must be set before JAX starts;
-# a user's own setting of it in XLA_FLAGS wins.
 _FLAG = "--xla_cpu_use_fusion_emitters"
-if _FLAG not in _os.environ.get("XLA_FLAGS", ""):
-    _os.environ["XLA_FLAGS"] = f"{_os.environ.get('XLA_FLAGS', '')} {_FLAG}=false".strip()
+# jaxlib releases whose XLA knows the flag (0.11.2 aborts at start on an unknown XLA flag).
+_FLAG_KNOWN = ("0.9.", "0.10.")
+
+
+def _with_cpu_flags(xla_flags: str, jaxlib_version: str) -> str:
+    """XLA_FLAGS plus ``--xla_cpu_use_fusion_emitters=false`` where this jaxlib knows the flag and
+    the user has not set it. XLA's CPU fusion emitters compile MJX's body-tree kinematics of some
+    templates into code ~200x slower than XLA's older CPU fusion path, and slow every CPU compile
+    (BENCHMARKS.md, "CPU: XLA fusion emitters"); the flag only reaches the CPU backend."""
+    if _FLAG in xla_flags or not jaxlib_version.startswith(_FLAG_KNOWN):
+        return xla_flags
+    return f"{xla_flags} {_FLAG}=false".strip()
+
+
+try:  # XLA reads the flags once, when JAX starts: before anything runs in JAX.
+    _os.environ["XLA_FLAGS"] = _with_cpu_flags(_os.environ.get("XLA_FLAGS", ""), _metadata.version("jaxlib"))
+except _metadata.PackageNotFoundError:
+    pass
 
 # MJX prints "Failed to import warp" to stdout when the optional Warp backend is absent; keep
 # stdout clean for machine-readable output (--json). We use MJX's JAX backend only.

@@ -79,12 +79,17 @@ def test_modules_import_only_downwards():
 
 def test_import_turns_off_cpu_fusion_emitters_and_keeps_the_users_flags():
     """``import mmjax`` adds --xla_cpu_use_fusion_emitters=false to XLA_FLAGS (BENCHMARKS.md, "CPU:
-    XLA fusion emitters"), keeps the flags already there, and leaves a user's own setting alone."""
+    XLA fusion emitters") where the installed jaxlib knows the flag, keeps the flags already there,
+    and leaves a user's own setting alone; a jaxlib that does not know it (0.11.2 aborts on it) is
+    left without it."""
+    import importlib.metadata
     import os
     import subprocess
     import sys
 
-    code = "import mmjax, os; print(os.environ['XLA_FLAGS'])"
+    import mmjax
+
+    code = "import mmjax, os; print(os.environ.get('XLA_FLAGS', ''))"
     root = Path(__file__).resolve().parents[1]
 
     def flags_after_import(xla_flags):
@@ -95,7 +100,11 @@ def test_import_turns_off_cpu_fusion_emitters_and_keeps_the_users_flags():
                              check=True)
         return out.stdout.split()
 
-    assert flags_after_import(None) == ["--xla_cpu_use_fusion_emitters=false"]
-    assert flags_after_import("--xla_force_host_platform_device_count=2") == [
-        "--xla_force_host_platform_device_count=2", "--xla_cpu_use_fusion_emitters=false"]
+    off = "--xla_cpu_use_fusion_emitters=false"
+    known = importlib.metadata.version("jaxlib").startswith(("0.9.", "0.10."))
+    assert flags_after_import(None) == ([off] if known else [])
+    assert flags_after_import("--xla_force_host_platform_device_count=2") == (
+        ["--xla_force_host_platform_device_count=2"] + ([off] if known else []))
     assert flags_after_import("--xla_cpu_use_fusion_emitters=true") == ["--xla_cpu_use_fusion_emitters=true"]
+    assert mmjax._with_cpu_flags("--a=1", "0.9.2") == "--a=1 " + off
+    assert mmjax._with_cpu_flags("--a=1", "0.11.2") == "--a=1"
