@@ -7,7 +7,7 @@ i mod K) fall for 5 control steps, then times each stage of MJX's forward dynami
 jitted, vmapped program on that state (median of --repeats calls after a warm-up), and the whole
 ``mjx.step``. The stages do not sum exactly to the step (each stage program also moves its data),
 but a stage that dominates shows. Found with it: XLA's CPU fusion emitters make ``kinematics``
-of some templates ~200x slower (BENCHMARKS.md, "CPU: XLA fusion emitters"); compare a run with
+of some templates 200-400x slower (BENCHMARKS.md, "CPU: XLA fusion emitters"); compare a run with
 ``XLA_FLAGS=--xla_cpu_use_fusion_emitters=true`` against the default mmjax sets.
 """
 
