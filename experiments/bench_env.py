@@ -134,15 +134,19 @@ def bench_native(robot, num_envs, steps, repeats, iterations=None, ls_iterations
     return _time(_rollout(step_fn, m.nu, num_envs, steps), data, repeats, aux=mx)
 
 
+def reset_batch(template, num_envs: int):
+    """(data, robot index) of N envs freshly reset on the template, env i running robot i mod K."""
+    idx = jnp.arange(num_envs) % template.num_robots
+    maps = template.maps
+    data = physics.reset(template.model, jnp.asarray(maps.qpos_mask), jnp.asarray(maps.qvel_mask),
+                         physics.batch_data(template, num_envs), idx, jax.random.PRNGKey(0))
+    return data, idx
+
+
 def bench_template(template, num_envs, steps, repeats, iterations=None, ls_iterations=None):
     if iterations is not None or ls_iterations is not None:
         template = _retemplate_solver(template, iterations, ls_iterations)
-    K = template.num_robots
-    idx = jnp.arange(num_envs) % K
-    data = physics.batch_data(template, num_envs)
-    maps = template.maps
-    data = physics.reset(template.model, jnp.asarray(maps.qpos_mask), jnp.asarray(maps.qvel_mask), data, idx,
-                         jax.random.PRNGKey(0))
+    data, idx = reset_batch(template, num_envs)
     step_fn = lambda d, u, aux: physics.step(aux[0], aux[1], d, u, FRAME_SKIP)  # noqa: E731
     return _time(_rollout(step_fn, template.mj_model.nu, num_envs, steps), data, repeats, aux=(template.model, idx))
 
@@ -164,10 +168,7 @@ def bench_buckets(robots, groups, num_envs, steps, repeats):
     shares = [max(1, round(num_envs * len(g) / len(robots))) for g in groups]
     parts = []
     for t, n in zip(templates, shares):
-        idx = jnp.arange(n) % t.num_robots
-        d = physics.batch_data(t, n)
-        d = physics.reset(t.model, jnp.asarray(t.maps.qpos_mask), jnp.asarray(t.maps.qvel_mask), d, idx,
-                          jax.random.PRNGKey(0))
+        d, idx = reset_batch(t, n)
         parts.append((t, idx, d))
 
     nus = [t.mj_model.nu for t in templates]

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from mmjax import physics  # noqa: E402  (first: mmjax sets its XLA flags before JAX starts)
+from bench_env import reset_batch  # noqa: E402
 from profile_iteration import median_call_s  # noqa: E402
 
 from mmjax.template import build_template  # noqa: E402
@@ -52,11 +53,7 @@ def stages():
 
 def profile(template, num_envs: int, repeats: int) -> list[tuple[str, float]]:
     """(stage, ms per call of N envs) for every stage of ``stages()`` and the whole step."""
-    idx = jnp.arange(num_envs) % template.num_robots
-    maps = template.maps
-    data = physics.batch_data(template, num_envs)
-    data = physics.reset(template.model, jnp.asarray(maps.qpos_mask), jnp.asarray(maps.qvel_mask), data, idx,
-                         jax.random.PRNGKey(0))
+    data, idx = reset_batch(template, num_envs)
     zeros = jnp.zeros((num_envs, template.mj_model.nu))
     for _ in range(5):
         data = physics.step(template.model, idx, data, zeros, 4)
