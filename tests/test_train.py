@@ -1,6 +1,6 @@
 """The trainer (`python -m mmjax.train`): CLI and presets, output layout, exact resume, a killed
-run resuming. CPU, on the stand-in env (`--task toy`, no physics), except the one slow test on
-the real MJX env."""
+run resuming. CPU, on the stand-in env (`--task toy`, no physics); the real env's run is
+tests/test_regression.py."""
 
 from __future__ import annotations
 
@@ -266,22 +266,6 @@ def test_resume_refuses_changed_run_fields_and_out_reuse(tmp_path, capsys):
     assert "cannot change ppo.epochs" in capsys.readouterr().err
     assert train.main(["--task", "toy", "--out", str(out)]) == 2
     assert "already holds a run" in capsys.readouterr().err
-
-
-# ------------------------------------------------------------------------------ the real env
-
-
-@pytest.mark.slow
-def test_real_env_smoke(tmp_path):
-    pytest.importorskip("mmjax.envs.core")
-    out = tmp_path / "real"
-    args = ["--preset", "smoke", "--num-robots", "2", "--envs", "4", "--ppo.rollout-steps", "16",
-            "--total-steps", str(4 * 16 * 2), "--ppo.minibatch-size", "32", "--out", str(out),
-            "--progress", "False"]
-    assert train.main(args) == 0
-    _, rows = read_csv(out / "metrics.csv")
-    assert [r["iteration"] for r in rows] == [1, 2]
-    assert np.isfinite(rows[-1]["loss"])
 
 
 def test_runs_saved_before_a_field_resume_with_what_they_used():

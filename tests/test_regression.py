@@ -1,0 +1,95 @@
+"""Fixed-seed training runs against their recorded metrics: the trainer's numbers may only change
+when what it computes is meant to change.
+
+Each run goes through the command line (`mmjax.train.main`), so the test does not depend on the
+trainer's internal API, and compares every recorded column of metrics.csv (all but the
+wall-clock ones) iteration by iteration. The recordings (tests/regression/NAME.json, with the
+JAX and MJX versions that made them) were taken on the CPU; XLA of another version may round
+differently, so with other versions the comparison is skipped. To re-record after an
+intended change: ``python tests/test_regression.py`` (and say why in the commit).
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import json
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+HERE = Path(__file__).resolve().parent
+RECORDED = HERE / "regression"
+TIMING = ("time_s", "steps_per_s", "iteration_s")
+RTOL, ATOL = 1e-5, 1e-7
+
+RUNS = {
+    # The real env: 3 bundled robots on flat terrain, a 12-step time limit so that truncation,
+    # its bootstrap and the auto-reset all run, balancing from iteration 3 (smoke: warm-up 2).
+    "smoke_ft": (
+        "--preset", "smoke", "--task", "ft", "--num-robots", "3", "--envs", "4", "--ppo.rollout-steps", "16",
+        "--total-steps", str(4 * 16 * 3), "--ppo.minibatch-size", "32", "--env.episode-length", "12",
+        "--seed", "7",
+    ),
+    # The stand-in env without physics (`--task toy`): terminations and time limits, balancing.
+    "smoke_toy": (
+        "--task", "toy", "--envs", "8", "--ppo.rollout-steps", "8", "--total-steps", str(64 * 6),
+        "--ppo.epochs", "2", "--ppo.minibatch-size", "32", "--model.d-model", "16", "--model.num-layers", "1",
+        "--model.ffn-dim", "32", "--model.max-limbs", "5", "--balance.warmup-iters", "2",
+        "--balance.seed-episodes", "2", "--seed", "3",
+    ),
+}
+
+
+def run_metrics(name: str, out: Path) -> list[dict]:
+    from mmjax import train
+    from mmjax.metrics import read_csv
+
+    run_dir = out / name
+    args = [*RUNS[name], "--out", str(run_dir), "--progress", "False", "--tensorboard", "False",
+            "--checkpoint-every", "100"]
+    assert train.main(args) == 0
+    _, rows = read_csv(run_dir / "metrics.csv")
+    return [{k: v for k, v in r.items() if k not in TIMING} for r in rows]
+
+
+def _versions() -> dict:
+    return {name: importlib.metadata.version(dist)
+            for name, dist in (("jax", "jax"), ("jaxlib", "jaxlib"), ("mujoco_mjx", "mujoco-mjx"))}
+
+
+def _close(a, b) -> bool:
+    if isinstance(a, float) and math.isnan(a):
+        return isinstance(b, float) and math.isnan(b)
+    return abs(a - b) <= ATOL + RTOL * abs(b)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(RUNS))
+def test_recorded_metrics(name, tmp_path):
+    recorded = json.loads((RECORDED / f"{name}.json").read_text())
+    versions = _versions()
+    if any(recorded[k] != v for k, v in versions.items()):
+        pytest.skip(f"recorded under {', '.join(f'{k} {recorded[k]}' for k in versions)}; here {versions}")
+    assert recorded["args"] == list(RUNS[name]), "the run's arguments changed: re-record"
+    rows = run_metrics(name, tmp_path)
+    assert len(rows) == len(recorded["rows"])
+    for got, want in zip(rows, recorded["rows"]):
+        missing = sorted(set(want) - set(got))
+        assert not missing, f"iteration {want['iteration']}: columns gone: {missing}"
+        wrong = {k: (got[k], v) for k, v in want.items() if not _close(got[k], v)}
+        assert not wrong, f"iteration {want['iteration']}: (now, recorded) {wrong}"
+
+
+if __name__ == "__main__":  # re-record
+    import tempfile
+
+    sys.path.insert(0, str(HERE.parent))
+    RECORDED.mkdir(exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, args in RUNS.items():
+            rows = run_metrics(name, Path(tmp))
+            data = {"args": list(args), **_versions(), "rows": rows}
+            (RECORDED / f"{name}.json").write_text(json.dumps(data, indent=1) + "\n")
+            print(f"recorded {RECORDED / name}.json: {len(rows)} iterations")
