@@ -35,13 +35,13 @@ import jax.numpy as jnp
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from mmjax import config as C  # noqa: E402
-from mmjax.model import ActorCritic, apply_model, init_params  # noqa: E402
+from mmjax.model import ActorCritic, ModelSpec, apply_model, init_params  # noqa: E402
 from profile_iteration import median_call_s  # noqa: E402
 
 VARIANTS = ("highest", "default", "bf16", "nodrop")
 
 
-def model_config(variant: str, base: C.ModelConfig) -> C.ModelConfig:
+def model_config(variant: str, base: ModelSpec) -> ModelSpec:
     if variant == "bf16":
         return dataclasses.replace(base, matmul_dtype="bfloat16")
     if variant == "nodrop":
@@ -51,7 +51,7 @@ def model_config(variant: str, base: C.ModelConfig) -> C.ModelConfig:
     raise ValueError(f"unknown variant {variant!r}; choose from {VARIANTS}")
 
 
-def random_inputs(cfg: C.ModelConfig, batch: int, key):
+def random_inputs(cfg: ModelSpec, batch: int, key):
     """Tokens ~ N(0, 1) and a padding mask with 1 to L real tokens per sample (real first)."""
     k_tok, k_len = jax.random.split(key)
     tokens = jax.random.normal(k_tok, (batch, cfg.max_limbs, cfg.token_dim), jnp.float32)
@@ -60,7 +60,7 @@ def random_inputs(cfg: C.ModelConfig, batch: int, key):
     return tokens, mask
 
 
-def programs(cfg: C.ModelConfig, batch: int, rollout_batch: int, steps: int):
+def programs(cfg: ModelSpec, batch: int, rollout_batch: int, steps: int):
     """{'forward' | 'step': (timed fn, its args, steps per call, fn of one step or None)} for one
     model config. The one-step fn is what the FLOPs are counted on: XLA's cost analysis counts a
     loop body once. None: the timed program is one step (its compiled program is counted)."""
@@ -133,7 +133,7 @@ def main():
     print(f"{'variant':<9} {'piece':<8} {'samples':>8} {'compile s':>9} {'ms/call':>9} {'ms/step':>9} "
           f"{'GFLOP/step':>10} {'TFLOP/s':>8}")
     rows = []
-    base = C.default().model
+    base = ModelSpec.of(C.default().model)  # flat terrain's inputs: 52 features per token
     for variant in args.variants:
         cfg = model_config(variant, base)
         precision = "highest" if variant == "highest" else None

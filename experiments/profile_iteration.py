@@ -39,7 +39,8 @@ from mmjax import config as C  # noqa: E402
 from mmjax.model import ActorCritic  # noqa: E402
 from mmjax.ppo import learn_from_rollout, make_update_fn  # noqa: E402
 from mmjax.rollout import collect_rollout, make_iteration  # noqa: E402
-from mmjax.train import build_env, for_task  # noqa: E402
+from mmjax.run import build_run  # noqa: E402
+from mmjax.train import for_task  # noqa: E402
 from bench_env import timing_lock  # noqa: E402
 
 
@@ -85,13 +86,14 @@ _ENVS_LOCK = threading.Lock()
 
 
 def _env_for(robots: str, task: str, n: int, t: int, dtype: str):
-    """build_env of the config, the env shared by the configs that differ only in the model's
-    dtype (building the template is host work that threads do not overlap)."""
+    """(env, config, network) of the config: the run's env is shared by the configs that differ
+    only in the model's dtype (building the template is host work that threads do not overlap)."""
     with _ENVS_LOCK:
         if (task, n, t) not in _ENVS:
-            _ENVS[(task, n, t)] = build_env(_config(robots, task, n, t, dtype))
-    env, cfg, _ = _ENVS[(task, n, t)]
-    return env, dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, matmul_dtype=dtype))
+            _ENVS[(task, n, t)] = build_run(_config(robots, task, n, t, dtype))
+    run = _ENVS[(task, n, t)]
+    cfg = dataclasses.replace(run.cfg, model=dataclasses.replace(run.cfg.model, matmul_dtype=dtype))
+    return run.env, cfg, dataclasses.replace(run.model, matmul_dtype=dtype)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,14 +106,14 @@ class Compiled:
 
 def programs_for(robots: str, task: str, n: int, t: int, dtype: str, pieces):
     """[(name, fn, args, samples)] of the pieces for one shape; fn is jitted, args its inputs."""
-    env, cfg = _env_for(robots, task, n, t, dtype)
+    env, cfg, spec = _env_for(robots, task, n, t, dtype)
     A = 2 * env.max_limbs
     tag = f"{task} {n}x{t} {dtype}"
     if pieces == ["env"]:  # env only: no model or optimiser needed
         probs = jnp.ones(env.num_robots) / env.num_robots
         state = jax.jit(env.reset)(jax.random.key(0), probs)
         return [(f"{tag} env", jax.jit(_env_only(env, n, t, A, probs)), (state, jax.random.key(1)), n * t)]
-    model = ActorCritic(cfg.model)
+    model = ActorCritic(spec)
     optimizer, policy, init, iteration = make_iteration(cfg, env, model)
     carry = jax.jit(init)(jax.random.key(0))
     update = make_update_fn(model, optimizer, cfg.ppo, cfg.fidelity)
@@ -132,7 +134,8 @@ def programs_for(robots: str, task: str, n: int, t: int, dtype: str, pieces):
 
             def learn(c, rollout, episodes):
                 return learn_from_rollout(cfg, update, c.train, c.reward_scaler, c.balance, rollout,
-                                          episodes["robot"], episodes["length"], episodes["done"], c.key)
+                                          episodes["robot"], episodes["length"], episodes["done"], c.key,
+                                          env.episode_length)
 
             out.append((f"{tag} update", jax.jit(learn), (carry, rollout, episodes), n * t))
     if "iteration" in pieces:

@@ -57,7 +57,7 @@ def profile(template, num_envs: int, repeats: int) -> list[tuple[str, float]]:
     zeros = jnp.zeros((num_envs, template.mj_model.nu))
     for _ in range(5):
         data = physics.step(template.model, idx, data, zeros, 4)
-    models = physics.robot_models(template.model, idx)
+    models = jax.vmap(lambda k: physics.robot_model(template.model, k))(idx)  # each env's, batched
     inputs, rows = {None: data}, []
     for name, fn, reads in stages():
         prog = jax.jit(jax.vmap(fn)).lower(models, inputs[reads]).compile()

@@ -3,7 +3,7 @@ and MJX's height-field collision work (prism tests per env per substep) of the t
 
     python experiments/profile_terrain.py --robots DIR --tasks ft cylinders escape --envs 128 --steps 10
 
-Prints one table row per task: milliseconds per control step of ``Env.physics_step`` alone
+Prints one table row per task: milliseconds per control step of the env's physics (``mmjax.physics.step``) alone
 (frame skip substeps of ``mjx.step`` with random controls), env steps/s of the full env step
 (observations, rewards, auto-reset) with the default number of terrains regenerated per step and
 with at most one, and the number of geom-hfield pairs and prism tests MJX's collision driver
@@ -27,9 +27,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from profile_iteration import _config, _env_only, median_call_s  # noqa: E402
 
+from mujoco.mjx._src import collision_driver  # noqa: E402
+
+from mmjax import physics as P  # noqa: E402
 from mmjax.envs import make_env  # noqa: E402
-from mmjax.physics import actions_to_ctrl  # noqa: E402
-from mmjax.train import build_env  # noqa: E402
+from mmjax.run import build_run  # noqa: E402
 
 
 def _median_s(fn, args, repeats: int) -> float:
@@ -38,9 +40,7 @@ def _median_s(fn, args, repeats: int) -> float:
 
 def hfield_work(env) -> tuple[int, int]:
     """(geom-hfield pairs, prism tests per substep) as MJX's collision driver groups them."""
-    from mujoco.mjx._src import collision_driver
-
-    one = jax.tree.map(lambda x: np.asarray(x[0]) if hasattr(x, "ndim") and x.ndim > 0 else x, env._stacked)
+    one = jax.tree.map(lambda x: np.asarray(x[0]) if hasattr(x, "ndim") and x.ndim > 0 else x, env.stacked)
     groups = collision_driver._geom_groups(one)
     pairs = prisms = 0
     for key, members in groups.items():
@@ -51,7 +51,7 @@ def hfield_work(env) -> tuple[int, int]:
 
 
 def profile_task(robots: str, task: str, n: int, t: int, repeats: int) -> dict:
-    env, _, _ = build_env(_config(robots, task, n, t, "float32"))
+    env = build_run(_config(robots, task, n, t, "float32")).env
     probs = jnp.ones(env.num_robots) / env.num_robots
     state = jax.jit(env.reset)(jax.random.key(0), probs)
     A = 2 * env.max_limbs
@@ -59,18 +59,18 @@ def profile_task(robots: str, task: str, n: int, t: int, repeats: int) -> dict:
     def physics(s, key):
         def body(d, k):
             a = jax.random.uniform(k, (n, A), minval=-1.0, maxval=1.0)
-            ctrl = actions_to_ctrl(env._act_map[s.robot_idx], env._act_mask[s.robot_idx], a)
-            return env.physics_step(s.robot_idx, s.terrain, d, ctrl), None
+            ctrl = P.actions_to_ctrl(env._act_map[s.robot_idx], env._act_mask[s.robot_idx], a)
+            return P.step(env.stacked, s.robot_idx, d, ctrl, env.config.frame_skip, env.physics_terrain(s.terrain)), None
 
         return jax.lax.scan(body, s.data, jax.random.split(key, t))[0]
 
     row = dict(task=task, envs=n, steps=t)
     row["physics_ms"] = 1e3 * _median_s(physics, (state, jax.random.key(1)), repeats) / t
     row["env_steps_per_s"] = n * t / _median_s(_env_only(env, n, t, A, probs), (state, jax.random.key(1)), repeats)
-    row["terrain_resets"] = env.config.terrain_resets if env.spec is not None else 0
+    row["terrain_resets"] = env.terrain_resets if env.spec is not None else 0
     if env.spec is not None:
         # the same template (built once), one terrain regenerated per step
-        env1 = make_env(env.template, dataclasses.replace(env.config, max_terrain_resets=1))
+        env1 = make_env(env.template, dataclasses.replace(env.config, max_terrain_resets=1), env.task, env.num_envs)
         state1 = jax.jit(env1.reset)(jax.random.key(0), probs)
         row["env_steps_per_s_1_reset"] = n * t / _median_s(_env_only(env1, n, t, A, probs),
                                                          (state1, jax.random.key(1)), repeats)

@@ -40,7 +40,7 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for task in args.tasks:
-        env = make_env(robots, EnvConfig(task=task, num_envs=args.envs))
+        env = make_env(robots, EnvConfig(), task, args.envs)
         probs = jnp.ones(env.num_robots) / env.num_robots
         step = jax.jit(env.step)
         s = jax.jit(env.reset)(jax.random.PRNGKey(0), probs)

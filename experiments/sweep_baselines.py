@@ -43,7 +43,9 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:  # runnable as a script from anywhere
     sys.path.insert(0, str(REPO))
 
-from mmjax.config import VARIANTS  # noqa: E402
+from mmjax.config import VARIANTS, load_json  # noqa: E402
+from mmjax.model import parameter_counts  # noqa: E402
+from mmjax.policy import model_spec  # noqa: E402
 from mmjax.metrics import read_csv  # noqa: E402
 
 
@@ -135,10 +137,7 @@ def final_return(rows: list[dict], fraction: float) -> float:
 
 def parameter_count(path: Path) -> int | None:
     try:
-        from mmjax.config import load_json
-        from mmjax.model import parameter_counts
-
-        return parameter_counts(load_json(path / "config.json").model)["total"]
+        return parameter_counts(model_spec(path, load_json(path / "config.json")))["total"]
     except Exception:  # noqa: BLE001 - a table cell, not worth failing the report for
         return None
 

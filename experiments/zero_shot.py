@@ -19,19 +19,24 @@ OUT: ``zero_shot.csv`` (one row per checkpoint and set), ``per_robot/LABEL_SET.c
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "experiments"))
+from bench_env import timing_lock  # noqa: E402  (MMJAX_BENCH_LOCK: runs never overlap a benchmark's timing)
+
+from mmjax.analysis import plot_zero_shot  # noqa: E402
+from mmjax.eval import Evaluator, evaluate_sets, load_robots_for, make_eval_env  # noqa: E402
+from mmjax.files import write_json, write_records  # noqa: E402
+from mmjax.policy import load_policy  # noqa: E402
+from unimals.variants import main as variants_main  # noqa: E402
 
 KINDS = ("armature", "density", "damping", "gear", "limb_shape", "joint_angle")
 
 
 def make_variants(train_dir: Path, out: Path, kind: str, per_robot: int, seed: int) -> Path:
-    from unimals.variants import main as variants_main
-
     if (out / "xml").is_dir() and any((out / "xml").glob("*.xml")):
         return out
     rc = variants_main(["--robots", str(train_dir), "--out", str(out), "--kind", kind, "--per-robot",
@@ -65,13 +70,6 @@ def main(argv=None) -> int:
                         "compile instead of one per set, reset noise drawn in another layout")
     args = p.parse_args(argv)
 
-    from mmjax.analysis import plot_zero_shot
-    from mmjax.eval import Evaluator, evaluate_sets, load_robots_for, make_eval_env, write_csv
-    from mmjax.policy import load_policy
-
-    sys.path.insert(0, str(REPO / "experiments"))
-    from bench_env import timing_lock  # MMJAX_BENCH_LOCK: runs never overlap a benchmark's timing
-
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     sets: dict[str, Path] = {}
@@ -102,7 +100,7 @@ def main(argv=None) -> int:
                      "trials": s["trials"], "return_mean": s["return_mean"], "return_ci_low": s["return_ci_low"],
                      "return_ci_high": s["return_ci_high"], "length_mean": s["length_mean"],
                      "eval_s": s["eval_s"], "compile_s": s["compile_s"]})
-        write_csv(res.per_robot(), out / "per_robot" / f"{label}_{name}.csv")
+        write_records(out / "per_robot" / f"{label}_{name}.csv", res.per_robot())
         print(f"{label:>16} {name:>12}: {s['return_mean']:9.2f} [{s['return_ci_low']:.2f}, "
               f"{s['return_ci_high']:.2f}] over {s['robots']} robots x {s['trials']} "
               f"({s['eval_s']:.1f} s + {s['compile_s']:.1f} s compile)", flush=True)
@@ -118,17 +116,17 @@ def main(argv=None) -> int:
         for name, folder in sets.items():
             evaluators: dict = {}  # checkpoints of one architecture and env settings share one compile
             for pol, label in zip(policies, labels):
-                key = (pol.config.env, pol.config.model, pol.config.ppo.obs_clip, pol.config.ppo.norm_eps)
+                key = (pol.config.env, pol.spec, pol.config.ppo.obs_clip, pol.config.ppo.norm_eps)
                 if key not in evaluators:
                     robots = load_robots_for(pol, folder, args.limit)
                     env = make_eval_env(pol, robots, args.task, min(len(robots) * args.trials, args.max_envs),
                                         args.episode_length)
                     evaluators[key] = Evaluator(pol, env, device_lock=timing_lock)
                 record(label, name, evaluators[key](args.trials, args.seed, policy=pol))
-    write_csv(rows, out / "zero_shot.csv")
+    write_records(out / "zero_shot.csv", rows)
     task = args.task or "each run's task"
     fig = plot_zero_shot(rows, labels, list(sets), out / "zero_shot.png", f"zero-shot, {task}, {args.trials} trials per robot")
-    (out / "zero_shot.json").write_text(json.dumps(rows, indent=2) + "\n")
+    write_json(out / "zero_shot.json", rows)
     print(f"wrote {out / 'zero_shot.csv'} and {fig}")
     return 0
 

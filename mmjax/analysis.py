@@ -25,15 +25,22 @@ of `experiments/zero_shot.py` and `experiments/notebooks/zero_shot.ipynb`.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import sys
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
+from mmjax.errors import UserError, reports_user_errors
+from mmjax.eval import make_eval_env, policy_and_robots, robots_named, rollout_trajectory
+from mmjax.files import write_csv, write_json
+from mmjax.metrics import pyplot
+from mmjax.model import RobotStructure, attention_weights, sinusoidal_positions
 
-class AnalysisError(ValueError):
+
+class AnalysisError(UserError):
     """An analysis the policy does not support (no attention, no position table)."""
 
 
@@ -67,11 +74,6 @@ def episode_attention(policy, traj: dict, env: int = 0) -> dict[str, list[np.nda
     """{"actor"|"critic": [(T, H, n, n) per layer]}: the attention over env `env`'s real tokens
     at every step of its episode in a `rollout_trajectory` (steps after the episode's end are
     left out), from one jitted deterministic forward over the T recorded observations."""
-    import jax
-    import jax.numpy as jnp
-
-    from mmjax.model import RobotStructure, attention_weights
-
     cfg = policy.config.model
     if cfg.arch != "metamorph":
         raise AnalysisError(f"{policy.name}: arch {cfg.arch} has no attention")
@@ -102,8 +104,6 @@ def position_embeddings(policy, net: str = "actor") -> np.ndarray:
     if cfg.pos_embedding == "learnt":
         return np.asarray(policy.params["params"][net]["pos_embedding"])
     if cfg.pos_embedding == "abs":
-        from mmjax.model import sinusoidal_positions
-
         return np.asarray(sinusoidal_positions(cfg.max_limbs, cfg.d_model))
     raise AnalysisError(f"{policy.name}: pos_embedding {cfg.pos_embedding!r} has no position table")
 
@@ -120,17 +120,8 @@ def cosine_similarity(x) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def plot_stable_rank(ranks: np.ndarray, path, title: str = "", num_tokens: int | None = None) -> Path:
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 3.8))
     for i in range(ranks.shape[1]):
         ax.plot(np.arange(len(ranks)), ranks[:, i], label=f"layer {i}", lw=1.2)
@@ -150,7 +141,7 @@ def plot_stable_rank(ranks: np.ndarray, path, title: str = "", num_tokens: int |
 
 def plot_attention_maps(layers: list[np.ndarray], steps: list[int], labels: list[str], path, title: str = "") -> Path:
     """Rows = layers, columns = steps; head-averaged maps, rows = queries, columns = keys."""
-    plt = _plt()
+    plt = pyplot()
     L, S = len(layers), len(steps)
     fig, axes = plt.subplots(L, S, figsize=(2.6 * S + 1, 2.5 * L + 0.6), squeeze=False)
     im = None
@@ -172,7 +163,7 @@ def plot_attention_maps(layers: list[np.ndarray], steps: list[int], labels: list
 
 
 def plot_similarity(matrices: dict[str, np.ndarray], path, title: str = "", num_real: int | None = None) -> Path:
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(matrices), figsize=(4.4 * len(matrices) + 0.8, 4), squeeze=False)
     im = None
     for ax, (name, m) in zip(axes[0], matrices.items()):
@@ -194,7 +185,7 @@ def plot_zero_shot(rows: list[dict], labels: list[str], sets: list[str], path, t
     """The zero-shot bar plot: one group of bars per robot set, one bar per policy (`labels`),
     95% CI error bars. `rows` are dicts with label, set, return_mean, return_ci_low and
     return_ci_high (`mmjax.eval.EvalResult.summary` plus label and set)."""
-    plt = _plt()
+    plt = pyplot()
     width = 0.8 / max(1, len(labels))
     fig, ax = plt.subplots(figsize=(1.4 * len(sets) * max(1, len(labels)) ** 0.5 + 2, 4))
     x = np.arange(len(sets))
@@ -224,8 +215,6 @@ def plot_zero_shot(rows: list[dict], labels: list[str], sets: list[str], path, t
 def analyse(policy, robot, task: str | None, steps: int, at: list[int] | None, out_dir: Path, *, seed: int = 0,
             deterministic: bool = True, net: str = "actor", out=print) -> dict:
     """Roll out `robot`, write the three figures and the stable-rank table; returns a summary."""
-    from mmjax.eval import make_eval_env, rollout_trajectory
-
     out_dir.mkdir(parents=True, exist_ok=True)
     env = make_eval_env(policy, [robot], task, num_envs=1)
     traj = rollout_trajectory(policy, env, np.zeros(1, np.int32), steps, seed=seed, deterministic=deterministic)
@@ -235,15 +224,13 @@ def analyse(policy, robot, task: str | None, steps: int, at: list[int] | None, o
     n = att[0].shape[-1]
     names = ["torso" if i == 0 else limb.name.replace("limb/", "l") for i, limb in enumerate(robot.limbs)]
     labels = (names + ["ctx"])[:n]
-    title = f"{policy.name}, {net}, {robot.name} on {env.config.task}"
+    title = f"{policy.name}, {net}, {robot.name} on {env.task}"
     plot_stable_rank(ranks, out_dir / "stable_rank.png", title, num_tokens=n)
-    with open(out_dir / "stable_rank.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["step"] + [f"layer_{i}" for i in range(ranks.shape[1])])
-        w.writerows([[t, *map(float, r)] for t, r in enumerate(ranks)])
+    write_csv(out_dir / "stable_rank.csv", ["step"] + [f"layer_{i}" for i in range(ranks.shape[1])],
+              ([t, *map(float, r)] for t, r in enumerate(ranks)))
     at = sorted({min(max(0, t), T - 1) for t in (at or np.linspace(0, T - 1, 4).astype(int).tolist())})
     plot_attention_maps(att, at, labels, out_dir / "attention.png", title)
-    summary = {"policy": policy.name, "robot": robot.name, "task": env.config.task, "net": net, "steps": T,
+    summary = {"policy": policy.name, "robot": robot.name, "task": env.task, "net": net, "steps": T,
                "tokens": n, "stable_rank_mean": [float(x) for x in ranks.mean(axis=0)], "attention_steps": at}
     try:
         sims = {f"{k} position embedding": cosine_similarity(position_embeddings(policy, k)) for k in ("actor", "critic")}
@@ -251,10 +238,11 @@ def analyse(policy, robot, task: str | None, steps: int, at: list[int] | None, o
         summary["position_similarity"] = str(out_dir / "position_similarity.png")
     except AnalysisError as e:
         out(f"no position similarity: {e}")
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_json(out_dir / "summary.json", summary)
     return summary
 
 
+@reports_user_errors
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m mmjax.analysis", description=__doc__.split("\n\n")[0])
     p.add_argument("run", help="training run folder, or one checkpoint RUN/checkpoints/STEP")
@@ -272,24 +260,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.steps < 1:
         p.error("--steps must be >= 1")
 
-    from mmjax.eval import EvalError, load_robots_for
-    from mmjax.policy import PolicyError, load_policy
-    from mmjax.template import TemplateError
-
-    try:
-        policy = load_policy(args.run, args.step)
-        robots_dir = args.robots or policy.config.train.robots or str(
-            Path(__file__).resolve().parents[1] / "unimals" / "data" / "train")
-        robots = load_robots_for(policy, robots_dir)
-        robot = next((r for r in robots if r.name == args.robot), None) if args.robot else robots[0]
-        if robot is None:
-            raise EvalError(f"{robots_dir}: no robot named {args.robot}")
-        out_dir = Path(args.out) if args.out else policy.run_dir / "analysis" / robot.name
-        summary = analyse(policy, robot, args.task, args.steps, args.at, out_dir, seed=args.seed,
-                          deterministic=not args.stochastic, net=args.net)
-    except (PolicyError, EvalError, TemplateError, AnalysisError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    policy, robots_dir, robots = policy_and_robots(args.run, args.step, args.robots)
+    robot = robots_named(robots, [args.robot], robots_dir)[0] if args.robot else robots[0]
+    out_dir = Path(args.out) if args.out else policy.run_dir / "analysis" / robot.name
+    summary = analyse(policy, robot, args.task, args.steps, args.at, out_dir, seed=args.seed,
+                      deterministic=not args.stochastic, net=args.net)
     print(json.dumps(summary, indent=2))
     print(f"wrote {out_dir}/stable_rank.png, attention.png, position_similarity.png")
     return 0

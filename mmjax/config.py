@@ -1,38 +1,49 @@
-"""Frozen configuration dataclasses for the MetaMorph model, PPO and robot balancing.
+"""Frozen configuration dataclasses: everything a user of ``python -m mmjax.train`` chooses.
 
-Defaults follow the reference implementation's hyperparameters (`metamorph_reference.md` §6.1,
-§7, §8) with its plain bugs fixed; every fix is a boolean in `FidelityConfig`. Presets:
+A `Config` holds choices only. What follows from them and from the robots (the env's token and
+heightmap widths, the number of robots, the episode-length scale of balancing, how the envs
+split over devices) is derived once, by `mmjax.run.build_run`, and never stored here.
 
-* `default()`   reference hyperparameters, all fixes on, N envs x T steps with the reference's
-                81 920 samples per iteration;
-* `reference()` the reference exactly as far as this part goes: all fixes off, 32 envs x 2560;
+Defaults follow the original MetaMorph implementation's hyperparameters (its config keys are
+named in the comments, e.g. ``PPO.BATCH_SIZE``), with its plain bugs fixed; every fix is a
+boolean (`FidelityConfig`, and the fix flags of `EnvConfig`). Presets:
+
+* `default()`   the original hyperparameters, all fixes on, N envs x T steps with the
+                original's 81 920 samples per iteration;
+* `reference()` the original implementation as far as this goes: all fixes off, 32 envs x 2560;
 * `paper()`     the paper's table where it differs from the code (1 head, Transformer dropout
                 0.1, entropy 0.01), fixes on;
 * `smoke()`     a tiny model and batch that trains in seconds on a 2-core CPU.
 
-Environment/task configuration lives elsewhere; `model_for_task` only picks the per-task model
-heads (heightmap encoder and decoder widths, §8.2 table).
+Nothing here imports JAX or MJX: a configuration can be read, checked and written anywhere.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import types
 import typing
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Annotated, Literal
 
 import tyro
 
-from mmjax.envs.core import TASKS as ENV_TASKS
-from mmjax.envs.core import EnvConfig
+from mmjax.errors import UserError
+from mmjax.files import write_json
+
+Task = Literal["ft", "vt", "obstacles", "cylinders", "escape"]
+TASKS: tuple[str, ...] = typing.get_args(Task)
+# The trainer's --task also takes the stand-in env without physics (`mmjax.envs.toy`).
+TrainTask = Literal["ft", "vt", "obstacles", "cylinders", "escape", "toy"]
 
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """Actor and critic Transformers (reference §8). Both networks share this config."""
+    """Actor and critic networks; both networks share this config. The input widths the env
+    gives (token features, heightmap, number of robots) are not choices: `mmjax.model.ModelSpec`
+    adds them."""
 
     d_model: int = 128  # MODEL.LIMB_EMBED_SIZE
     num_layers: int = 5  # TRANSFORMER.NLAYERS
@@ -40,29 +51,29 @@ class ModelConfig:
     ffn_dim: int = 1024  # TRANSFORMER.DIM_FEEDFORWARD
     embed_dropout: float = 0.1  # hard-coded dropout after the position embedding
     encoder_dropout: float = 0.0  # TRANSFORMER.DROPOUT: attention, FFN and residual dropouts
-    # "learnt" (N(0,1) table) | "abs" (sinusoidal) | "none" (the NPE ablation) | "onehot" (the
-    # HPE ablation: a hand-designed one-hot of the token index appended to every token's
-    # features, no position table, no embedding dropout). Transformer only; the other archs
-    # have no position embedding.
-    pos_embedding: str = "learnt"
-    # Exteroceptive fusion: "none" (FT) or "late" (heightmap MLP output concatenated per token).
-    ext_mix: str = "none"
+    pos_embedding: Literal["learnt", "abs", "none", "onehot"] = "learnt"
+    """learnt: an N(0, 1) table; abs: sinusoidal; none: the NPE ablation; onehot: the HPE
+    ablation (a one-hot of the token index appended to every token's features, no position
+    table, no embedding dropout). Transformer only; the other archs have no position embedding."""
+    ext_mix: Literal["none", "late"] = "none"
+    """Exteroceptive fusion: none (flat terrain) or late (the heightmap's MLP output concatenated
+    to every token before the decoder)."""
     ext_hidden_dims: tuple[int, ...] = (64, 64)  # heightmap MLP, ReLU after every layer
     decoder_dims: tuple[int, ...] = ()  # hidden widths of the per-token decoder
     action_std: float = 0.9  # fixed Gaussian std (MODEL.ACTION_STD)
     action_std_fixed: bool = True  # False: trainable log-std vector of size 2L, initialised to 0
-    max_limbs: int = 12  # L, tokens per robot (12 for the unimals_100 train split)
-    token_dim: int = 52  # 30 limb + 2 x 11 joint features
-    hfield_dim: int = 1410  # 47 x 30 heightmap grid
+    max_limbs: int = 12
+    """L, token slots per robot (torso included; MODEL.MAX_LIMBS): every robot is padded to L
+    tokens and a robot with more limbs is refused. 12 fits the unimals_100 train split."""
     embed_init: float = 0.1  # token-embedding weight ~ U(-embed_init, embed_init)
     decoder_init: float = 0.01  # last decoder layer weight ~ U(-decoder_init, decoder_init)
     layer_norm_eps: float = 1e-5
-    # Operand dtype of the encoder's matmuls (accumulation, parameters and everything else stay
-    # float32). "bfloat16" is a speed option for GPUs; the reference computes in float32.
-    matmul_dtype: str = "float32"
+    matmul_dtype: Literal["float32", "bfloat16"] = "float32"
+    """Operand dtype of the encoder's matmuls (accumulation, parameters and everything else stay
+    float32). bfloat16 is a speed option for GPUs; the original computes in float32."""
 
-    # ---- Baselines and ablations of the paper (§5), all trained by the same PPO loop. The
-    # table of paper names -> flags is `VARIANTS` below; docs in `mmjax/model.py`.
+    # ---- Baselines and ablations of the paper, all trained by the same PPO loop. The table of
+    # paper names -> flags is `VARIANTS` below; docs in `mmjax/model.py`.
     arch: Literal["metamorph", "mlp", "per_robot_mlp", "gnn"] = "metamorph"
     """Network of actor and critic (two independent copies, as the Transformer's). metamorph:
     the Transformer. mlp: the multi-task MLP over the flattened padded tokens, their padding
@@ -84,7 +95,6 @@ class ModelConfig:
     """Hidden widths of the MLP baselines; () = 3 equal layers sized so that actor + critic
     (all K copies for per_robot_mlp, at least 32 wide) have the Transformer's parameter count
     for the same observations and heads (`mmjax.model.mlp_hidden_dims`)."""
-    num_robots: int = 1  # K; set from the env by the trainer (per_robot_mlp, context_token)
 
     @property
     def uses_hfield(self) -> bool:
@@ -98,9 +108,9 @@ class ModelConfig:
         return embed or self.encoder_dropout > 0
 
 
-# Per-task model heads (reference §8.2 table / §12): (ext_mix, decoder hidden dims).
-# The reference ships configs for ft, csr (VT) and obstacle only; cylinders get the obstacle
-# heads and the escape bowl (terrain, like VT) the VT heads.
+# Per-task model heads of the original's shipped configs: (ext_mix, decoder hidden dims). It
+# ships ft, csr (variable terrain) and obstacle only (the other names are its names for the same
+# tasks); cylinders get the obstacle heads and the escape bowl (terrain, like VT) the VT heads.
 TASK_MODEL_HEADS: dict[str, tuple[str, tuple[int, ...]]] = {
     "ft": ("none", ()),
     "vt": ("late", (64,)),
@@ -113,18 +123,18 @@ TASK_MODEL_HEADS: dict[str, tuple[str, tuple[int, ...]]] = {
 
 
 def model_for_task(model: ModelConfig, task: str) -> ModelConfig:
-    """The model config with the heightmap encoder and decoder the reference uses for `task`."""
+    """The model config with the heightmap encoder and decoder the original uses for `task`."""
     ext_mix, decoder_dims = TASK_MODEL_HEADS[task]
     return dataclasses.replace(model, ext_mix=ext_mix, decoder_dims=decoder_dims)
 
 
 @dataclass(frozen=True)
 class PPOConfig:
-    """PPO hyperparameters (reference §6.1). Samples per iteration = num_envs * rollout_steps."""
+    """PPO hyperparameters. Samples per iteration = num_envs * rollout_steps."""
 
     # `--envs` and `--total-steps` are the trainer's short flags for these two.
     num_envs: Annotated[int, tyro.conf.arg(aliases=("--envs",))] = 2048
-    rollout_steps: int = 40  # 2048 x 40 = 81 920 = the reference's 32 x 2560
+    rollout_steps: int = 40  # 2048 x 40 = 81 920 = the original's 32 x 2560
     total_env_steps: Annotated[int, tyro.conf.arg(aliases=("--total-steps",))] = 100_000_000  # PPO.MAX_STATE_ACTION_PAIRS
     epochs: int = 8
     minibatch_size: int = 5120  # PPO.BATCH_SIZE; minibatches per epoch = samples // this (drop-last)
@@ -132,7 +142,7 @@ class PPOConfig:
     clip_value: bool = True  # PPO.USE_CLIP_VALUE_FUNC
     gamma: float = 0.99
     gae_lambda: float = 0.95
-    value_coef: float = 0.5  # multiplies L_V, which already carries its own factor 0.5 (§6.6)
+    value_coef: float = 0.5  # multiplies the value loss, which already carries its own factor 0.5
     entropy_coef: float = 0.0
     learning_rate: float = 3e-4  # PPO.BASE_LR
     min_learning_rate: float = 0.0  # PPO.MIN_LR, reached by the cosine at num_iterations
@@ -158,50 +168,51 @@ class PPOConfig:
 
     @property
     def num_iterations(self) -> int:
-        # The reference: 1e8 // 2560 // 32 = 1220.
+        # The original: 1e8 // 2560 // 32 = 1220.
         return self.total_env_steps // self.batch_size
 
 
 @dataclass(frozen=True)
 class BalanceConfig:
-    """Dynamic replay-buffer balancing (reference §7): robots with short episodes are drawn
-    proportionally more often at reset, P_k ~ (max_episode_length / E_k)^prob_alpha."""
+    """Dynamic replay-buffer balancing: robots whose episodes end early are drawn more often at
+    reset, P_k proportional to (T / E_k)^prob_alpha, with E_k robot k's smoothed episode length
+    and T the env's time limit."""
 
     enabled: bool = True  # False: uniform robot draws (ENV.TASK_SAMPLING = uniform_random_strategy)
     ema_alpha: float = 0.1  # E_k <- alpha * len + (1 - alpha) * E_k, per completed episode
-    prob_alpha: float = 1.0  # the exponent beta (TASK_SAMPLING.PROB_ALPHA)
+    prob_alpha: float = 1.0  # the exponent (TASK_SAMPLING.PROB_ALPHA)
     warmup_iters: int = 30  # probabilities written after iterations < this are uniform
-    max_episode_length: int = 1000
     seed_episodes: int = 10  # E_k is seeded with the mean of a robot's first this-many episodes
 
 
 @dataclass(frozen=True)
 class FidelityConfig:
-    """Fixes of plain bugs in the reference (`metamorph_reference.md` §13). True = fixed (the
-    default); the `reference` preset sets them all False to reproduce the reference."""
+    """Fixes of plain bugs of the original implementation on the learning side. True = fixed
+    (the default); the `reference` preset sets them all False to reproduce the original."""
 
     rollout_dropout_consistent: bool = True
-    """§8.5 / quirk 1. The reference samples a fresh embedding-dropout mask in every forward pass,
-    so the stored log-prob and value of a transition come from a different network than the
-    update's first forward pass (ratio != 1 before any step). Fix: each transition's dropout key
-    is drawn at act time, stored in the rollout and reused by every update pass, so log-probs and
+    """The original samples a fresh embedding-dropout mask in every forward pass, so the stored
+    log-prob and value of a transition come from another network than the update's first
+    forward pass (the ratio is not 1 before any step). Fix: each transition's dropout key is
+    drawn at act time, stored in the rollout and reused by every update pass, so log-probs and
     values are computed by the same function in both places. False: fresh masks per pass."""
 
     bootstrap_time_limit: bool = True
-    """§6.3 / quirk 7. The reference zeroes the advantage of a time-limit step and drops its
-    reward (delta * tau). Fix: a truncated step bootstraps from the value of the final in-episode
-    observation (`Rollout.truncation_values`); only a termination bootstraps from 0."""
+    """At a time limit the original zeroes the step's advantage and drops its reward (delta is
+    multiplied by 'not truncated'). Fix: a truncated step bootstraps from the value of the
+    final in-episode observation (`Rollout.truncation_values`); only a termination bootstraps
+    from 0."""
 
     obs_norm_ignores_padding: bool = True
-    """§2.9 / quirk 8. The reference's running observation statistics are per padded slot and
-    include the zeros of the padding tokens of smaller robots. Fix: padding tokens are left out of
-    the statistics (per-token counts)."""
+    """The original's running observation statistics are per padded slot and include the zeros
+    of the padding tokens of smaller robots. Fix: padding tokens are left out of the statistics
+    (per-token counts)."""
 
     balancing_without_lag: bool = True
-    """§7 / quirk 10. The reference's robot-sampling list lags the statistics by 1-2 iterations
-    (episodes started in iteration k use the list written after iteration k-2). Fix: the
-    probabilities written after iteration k are used from iteration k+1. (The reference's crash
-    on a robot with fewer than 10 finished episodes is always avoided, see `ppo.balance_weights`.)"""
+    """The original's robot-sampling list lags the statistics by 1-2 iterations (episodes
+    started in iteration k use the list written after iteration k-2). Fix: the probabilities
+    written after iteration k are used from iteration k+1. (The original's crash on a robot with
+    fewer than 10 finished episodes is always avoided, see `ppo.balance_weights`.)"""
 
     @staticmethod
     def reference() -> FidelityConfig:
@@ -213,28 +224,98 @@ class FidelityConfig:
         )
 
 
-TASKS = (*ENV_TASKS, "toy")  # the trainer's --task choices
+@dataclass(frozen=True)
+class EnvConfig:
+    """The env's settings and its fidelity flags (True = the original's bug fixed). The task
+    and the number of envs are the run's (`--task`, `--envs`), given to the env beside this."""
+
+    frame_skip: int = 4
+    episode_length: int = 1000  # the time limit, in control steps
+    fall_ratio: float | None = None
+    """ENV.STAND_HEIGHT_RATIO: an episode ends when the torso is below this fraction of its
+    starting height above the ground. None: 0.3 on variable terrain, 0.5 elsewhere."""
+    edge_y: float = 19.0  # |y| >= this ends VT/obstacle episodes (20 - |y| <= 1)
+    escape_bonus: float = 100.0
+    escape_radius: float | None = None  # None: the bowl's half size minus 8 m = 42 m
+    ctrl_cost_weight: float = 0.0  # ENV.CTRL_COST_WEIGHT (0 in every shipped config)
+    reset_noise: float = 0.005  # Uniform(-x, x) on every real qpos and qvel entry at reset
+    nan_velocity_limit: float = 1e3  # |qvel| above this counts as a blown-up simulation
+    max_terrain_resets: int | None = None
+    """Terrains generated per step for auto-resets (the envs that finished); None:
+    min(num_envs, max(8, num_envs // 16)). Envs finishing beyond it in one step keep their
+    previous terrain (counted in ``info['terrain_reused']``)."""
+
+    ls_iterations: int = 10
+    """Line-search iterations of the constraint solver per solver iteration (MuJoCo's default
+    is 50). Under vmap MJX's line search runs all of them on every solver iteration (its loop
+    over the batch becomes a select), where MuJoCo C stops when done; on random actions of the
+    benchmark robots C never needed more than 10, and the template passes the equivalence check
+    against C unchanged with the cap (BENCHMARKS.md, "Solver line search"). 50 is MuJoCo's."""
+
+    renormalize_reset_quat: bool = True
+    """The original adds the reset noise to the torso quaternion and does not renormalise it.
+    True: the quaternion is renormalised after the noise."""
+
+    exact_heightmap: bool = True
+    """The original writes the heightmap array into MuJoCo height fields mirrored in y (rubble
+    and bowl bumps are felt on the other side than seen) with a vertex spacing of 2 L/(n-1)
+    instead of the observation's 0.1 m. True: physics = observation (vertices at cell centres,
+    0.1 m apart, not mirrored); rows also use floor(10 (y_top - y)) instead of the original's
+    R/2 - floor(10 y), which is one row off for y not on the grid."""
+
+    obstacles_on_floor: bool = True
+    """The original's obstacle boxes float 0.1 m above the floor up to z = 5.1 while its
+    heightmap reports 3.0, and its walls reach z = 3 while it reports 4. Here obstacles and walls
+    are 2 m blocks on the floor (top z = 3) either way; True reports the true height (3) for
+    walls, False the original's 4. (The 0.1 m gap under the obstacles is not modelled.)"""
+
+    keep_contact_exclusions: bool = True
+    """The original drops the robots' <contact><exclude> pairs. True: kept. (A template option:
+    used when the env's template is built from robots.)"""
+
+    dfs_augmentation: bool = False
+    """DFS-order augmentation (the paper's): every episode sees its robot's tokens in a random
+    depth-first order (the children of every limb visited in a random order), actions mapped
+    back to the robot's own order; the trainer wraps the env in
+    ``mmjax.envs.augment.DFSAugmentedEnv``. (The original's partial version, a full mirror with
+    probability 0.5, is not reproduced.)"""
+
+    @staticmethod
+    def reference(**kw) -> EnvConfig:
+        """Every env-side fix off (the original's behaviour)."""
+        return EnvConfig(
+            renormalize_reset_quat=False, exact_heightmap=False, obstacles_on_floor=False,
+            keep_contact_exclusions=False, **kw,
+        )
+
+    def problems(self) -> list[str]:
+        """What is wrong with these settings (empty when nothing), one line each."""
+        out = [f"--env.{name.replace('_', '-')} must be >= 1 (got {getattr(self, name)})"
+               for name in ("frame_skip", "episode_length", "ls_iterations") if getattr(self, name) < 1]
+        if self.max_terrain_resets is not None and self.max_terrain_resets < 1:
+            out.append(f"--env.max-terrain-resets must be >= 1 (got {self.max_terrain_resets})")
+        return out
 
 
 @dataclass(frozen=True)
 class FinetuneConfig:
-    """Fine-tuning (transfer) from another run's checkpoint (`mmjax.finetune`, reference §10).
+    """Fine-tuning (transfer) from another run's checkpoint (`mmjax.finetune`).
 
     With `init_from` the new run starts from the source's parameters (every array whose name and
     shape match; the rest, e.g. a heightmap encoder the source lacked, keep their fresh init and
     are listed at start-up) and, with `init_obs_stats`, its observation normaliser; the optimiser
     state is fresh. The model's architecture flags default to the source's (the new task still
-    picks its heads). The reference loads the same two things; its default
-    (`FULL_MODEL = False`, empty substring list) freezes every weight (quirk 11); here all
-    weights train unless `trainable` / `frozen` say otherwise."""
+    picks its heads). The original loads the same two things; its default
+    (``FULL_MODEL = False`` with an empty substring list) freezes every weight; here all weights
+    train unless `trainable` / `frozen` say otherwise."""
 
     init_from: Annotated[str, tyro.conf.arg(aliases=("--init-from",))] = ""
     """A run folder (its latest checkpoint) or one checkpoint, RUN/checkpoints/STEP."""
     init_obs_stats: bool = True
-    """Start from the source's observation normaliser (it keeps updating, as in the reference)."""
+    """Start from the source's observation normaliser (it keeps updating, as in the original)."""
     trainable: tuple[str, ...] = ()
     """Train only parameters whose path (e.g. params/actor/decoder_out/kernel) contains one of
-    these substrings (the reference's MODEL.FINETUNE.LAYER_SUBSTRING); empty = all."""
+    these substrings (the original's MODEL.FINETUNE.LAYER_SUBSTRING); empty = all."""
     frozen: tuple[str, ...] = ()
     """Then freeze parameters whose path contains one of these (e.g. embed pos_embedding layer_)."""
 
@@ -248,19 +329,18 @@ class TrainConfig:
     """What `python -m mmjax.train` trains on and where it writes. On the command line these
     fields have no prefix (`--task`, `--robots`, `--num-robots`, `--out`, ...)."""
 
-    task: str = "ft"
+    task: TrainTask = "ft"
     """ft (flat terrain), vt (variable terrain), obstacles, cylinders, escape (`mmjax.envs`);
-    toy = the stand-in env of `mmjax.testing` (no physics, for tests of the trainer). The
-    trainer sets env.task to this."""
+    toy = the stand-in env of `mmjax.envs.toy` (no physics, for tests of the trainer)."""
     robots: str = ""
     """Robot folder (xml/NAME.xml + metadata/NAME.json); empty = the bundled unimals/data/train."""
     num_robots: int = 0
     """Train on the first this-many robots of the folder (sorted by name); 0 = all of them."""
     out: str = ""
-    """Output folder (config.json, metrics.csv, tb/, checkpoints/, curve.png); empty =
+    """Output folder (config.json, run.json, metrics.csv, tb/, checkpoints/, curve.png); empty =
     runs/<timestamp>."""
     checkpoint_every: int = 10
-    """Save a checkpoint every this-many iterations (and after the last one); the reference
+    """Save a checkpoint every this-many iterations (and after the last one); the original
     saves every 10."""
     keep_checkpoints: int = 3
     """How many of the most recent checkpoints to keep."""
@@ -278,13 +358,8 @@ class TrainConfig:
 
 @dataclass(frozen=True)
 class Config:
-    """Everything a training run needs: model, PPO, balancing, fidelity fixes, env and the run.
-
-    The trainer derives a few fields (its config.json holds the result): `env.task` and
-    `env.num_envs` from `train.task` and `ppo.num_envs` (give `--task` and `--envs`),
-    `balance.max_episode_length` from `env.episode_length`, and `model.max_limbs`,
-    `model.token_dim`, `model.hfield_dim` from the env; `--task` also picks the model's task
-    heads (`model_for_task`) before the other flags apply."""
+    """Everything a training run is given: model, PPO, balancing, fidelity fixes, env and the run.
+    `--task` also picks the model's task heads (`model_for_task`) before the other flags apply."""
 
     model: ModelConfig = field(default_factory=ModelConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
@@ -297,12 +372,12 @@ class Config:
 
 
 def default() -> Config:
-    """Reference hyperparameters with every fix on."""
+    """The original hyperparameters with every fix on."""
     return Config()
 
 
 def reference() -> Config:
-    """The reference implementation: all fixes off (model/PPO and env side) and its 32 envs x
+    """The original implementation: all fixes off (model/PPO and env side) and its 32 envs x
     2560 steps."""
     return Config(
         ppo=PPOConfig(num_envs=32, rollout_steps=2560),
@@ -312,7 +387,7 @@ def reference() -> Config:
 
 
 def paper() -> Config:
-    """The paper's table (§14) where it differs from the code; fixes on."""
+    """The paper's hyperparameter table where it differs from the code; fixes on."""
     return Config(
         model=ModelConfig(num_heads=1, encoder_dropout=0.1),
         ppo=PPOConfig(entropy_coef=0.01),
@@ -359,8 +434,20 @@ VARIANTS: dict[str, tuple[str, ...]] = {
 
 
 # --------------------------------------------------------------------------------------------
-# JSON round trip (the trainer's config.json)
+# JSON round trip (a run's config.json)
 # --------------------------------------------------------------------------------------------
+
+# Values config.json held before they became derived (`mmjax.run`): read from old run folders
+# (their model widths still describe the old runs' networks), never written.
+DERIVED_BEFORE = {"env": ("task", "num_envs"), "balance": ("max_episode_length",),
+                  "model": ("token_dim", "hfield_dim", "num_robots")}
+# Settings a run saved before they existed took these values, not today's defaults: one device
+# before --devices, MuJoCo's 50 line-search iterations before env.ls_iterations.
+ADDED_LATER = {("train", "devices"): 1, ("env", "ls_iterations"): 50}
+
+
+class ConfigFileError(UserError):
+    """A config.json that cannot be read as a Config; the message names the file."""
 
 
 def to_dict(cfg) -> dict:
@@ -379,6 +466,10 @@ def _from_data(hint, value):
             return None
         options = [a for a in typing.get_args(hint) if a is not type(None)]
         return _from_data(options[0], value) if len(options) == 1 else value
+    if origin is Literal:
+        if value not in typing.get_args(hint):
+            raise ValueError(f"{value!r} is not one of {', '.join(map(repr, typing.get_args(hint)))}")
+        return value
     if origin is tuple:
         args = typing.get_args(hint)
         item = args[0] if args else typing.Any
@@ -389,24 +480,69 @@ def _from_data(hint, value):
 
 
 def from_dict(cls, data: dict):
-    """Inverse of `to_dict`; unknown keys are an error, missing keys take their defaults."""
+    """Inverse of `to_dict`; unknown keys and values outside a Literal are errors, missing keys
+    take their defaults."""
     hints = typing.get_type_hints(cls, include_extras=True)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = set(data) - names
     if unknown:
         raise ValueError(f"{cls.__name__}: unknown config fields {sorted(unknown)}")
-    return cls(**{k: _from_data(hints[k], v) for k, v in data.items()})
+    out = {}
+    for k, v in data.items():
+        try:
+            out[k] = _from_data(hints[k], v)
+        except ValueError as e:
+            raise ValueError(f"{cls.__name__}.{k}: {e}") from None
+    return cls(**out)
 
 
 def save_json(cfg: Config, path) -> None:
-    """Writes atomically (a temporary file renamed over `path`), so a kill never leaves half a file."""
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        json.dump(to_dict(cfg), f, indent=2)
-        f.write("\n")
-    os.replace(tmp, path)
+    """Writes atomically, so a kill never leaves half a file."""
+    write_json(path, to_dict(cfg))
+
+
+def read_saved(path) -> tuple[Config, dict]:
+    """(the Config of a config.json, the derived values it holds if an old version wrote it:
+    {"model.token_dim": 52, ...}, empty for a current one). Settings that did not exist when the
+    run was saved take the values it used (`ADDED_LATER`)."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+        old = {}
+        for section, names in DERIVED_BEFORE.items():
+            part = dict(data.get(section, {}))
+            old.update({f"{section}.{n}": part.pop(n) for n in names if n in part})
+            data[section] = part
+        for (section, name), value in ADDED_LATER.items():
+            data.setdefault(section, {}).setdefault(name, value)
+        return from_dict(Config, data), old
+    except (OSError, ValueError, TypeError, AttributeError) as e:
+        raise ConfigFileError(f"{path}: not a readable mmjax config ({e})") from None
 
 
 def load_json(path) -> Config:
-    with open(path) as f:
-        return from_dict(Config, json.load(f))
+    return read_saved(path)[0]
+
+
+# --------------------------------------------------------------------------------------------
+# run.json: what the trainer derived for a run (`mmjax.run.Run.record`)
+# --------------------------------------------------------------------------------------------
+
+RUN_RECORD = "run.json"
+
+
+def read_record(run_dir) -> dict:
+    """A run folder's record of its derived values: run.json, or for a run saved before it
+    existed, the model widths its config.json held ({"model": {...}}). Empty if neither."""
+    run_dir = Path(run_dir)
+    path = run_dir / RUN_RECORD
+    if path.is_file():
+        try:
+            return json.loads(path.read_text())
+        except (OSError, ValueError) as e:
+            raise ConfigFileError(f"{path}: unreadable ({e})") from None
+    if not (run_dir / "config.json").is_file():
+        return {}
+    _, old = read_saved(run_dir / "config.json")
+    model = {k.split(".", 1)[1]: v for k, v in old.items() if k.startswith("model.")}
+    return {"model": model} if model else {}

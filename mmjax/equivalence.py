@@ -23,7 +23,11 @@ Reported as figures, not pass criteria: ``qacc`` against C with its own collisio
 the same errors in float32, and the divergence of a 50-control-step rollout from the rest pose
 under the same random actions, against plain C (contact events make long rollouts chaotic).
 
-Command line: ``python -m mmjax.template check ROBOT_DIR [--limit N] [--json]``.
+The physics checked is the trainer's own: `mmjax.physics.forward` and `mmjax.physics.step`,
+the functions every env steps through.
+
+Command line: ``python -m mmjax.template check ROBOT_DIR [--limit N] [--json]`` (the same as
+``python -m mmjax.equivalence check ...``).
 """
 
 from __future__ import annotations
@@ -36,7 +40,18 @@ import time
 import warnings
 from typing import Sequence
 
+import jax
+import jax.numpy as jnp
+import mujoco
 import numpy as np
+from rich.console import Console
+from rich.table import Table
+from tqdm import tqdm
+
+from mmjax import physics
+from mmjax.errors import reports_user_errors
+from mmjax.template import build_template
+from unimals.robot import load_robot_dir, native_mjcf
 
 TOL = 1e-6
 SOLVER_TOLERANCE = 1e-10  # both sides solve the contact problem this tightly for the check
@@ -79,8 +94,6 @@ def _random_quat(rng: np.random.Generator, max_tilt: float) -> np.ndarray:
 
 def sample_states(native, robot, n: int, rng: np.random.Generator, ground_z: float):
     """(qpos, qvel, ctrl) of n random valid native states; half of them low enough to touch."""
-    import mujoco
-
     nq, nv, nu = native.nq, native.nv, native.nu
     qpos = np.zeros((n, nq))
     qvel = rng.uniform(-1.0, 1.0, (n, nv))
@@ -94,14 +107,11 @@ def sample_states(native, robot, n: int, rng: np.random.Generator, ground_z: flo
         dz = rng.uniform(-0.3, -0.1) if i % 2 == 0 else rng.uniform(0.1, 0.4)
         qpos[i, 2] = z0 + dz
         qpos[i, 3:7] = _random_quat(rng, 0.4)
-    del mujoco
     return qpos, qvel, ctrl
 
 
 def _complete_forward(m, d) -> None:
     """The rest of ``mj_forward`` after ``mj_fwdPosition`` and an edit of ``d.contact``."""
-    import mujoco
-
     mujoco.mj_makeConstraint(m, d)
     mujoco.mj_island(m, d)
     mujoco.mj_projectConstraint(m, d)
@@ -159,8 +169,6 @@ def native_reference(native, qpos, qvel, ctrl, frame_skip: int, contacts=None, g
     ``frame_skip`` Euler steps, plus contact counts. With ``contacts`` (MJX contact arrays per
     state and substep, see :func:`inject_contacts`) the C pipeline runs on MJX's contact
     geometry, and contact-set equality and the geometry difference are returned too."""
-    import mujoco
-
     d = mujoco.MjData(native)
     n = len(qpos)
     out = dict(
@@ -205,8 +213,6 @@ def native_geom_map(template, k: int) -> dict:
 
 def native_ctrl_map(template, k: int, native) -> np.ndarray:
     """Template motor index of each native motor of robot k."""
-    import mujoco
-
     m = template.mj_model
     slots = template.layout.tree.slot_of[k]
     names = {limb.name: i for i, limb in enumerate(template.robots[k].limbs)}
@@ -220,42 +226,36 @@ def native_ctrl_map(template, k: int, native) -> np.ndarray:
     return out
 
 
+def _contacts(d):
+    """One env's contact arrays (distance, point, frame, geom pair, active) of `mjx.Data`."""
+    c = d._impl.contact
+    return c.dist, c.pos, c.frame.reshape(c.frame.shape[:-2] + (9,)), c.geom, c.dist < c.includemargin
+
+
 def _template_programs(frame_skip: int):
-    import jax
-    from mujoco import mjx
+    """(qacc after forward dynamics, qpos and qvel after one control step, the contacts of
+    every substep's start state) of each env: the trainer's `physics.forward` and
+    `physics.step`, jitted."""
 
-    def contacts(d):
-        c = d._impl.contact
-        return c.dist, c.pos, c.frame.reshape(c.frame.shape[:-2] + (9,)), c.geom, c.dist < c.includemargin
-
-    def fwd_and_step(m, d):
-        d = mjx.forward(m, d)
-        qacc = d.qacc
-
-        def substep(d, _):
-            d = mjx.step(m, d)  # the contacts it leaves are those of its start state
-            return d, contacts(d)
-
-        d, cons = jax.lax.scan(substep, d, None, length=frame_skip)
+    def fwd_and_step(stacked, robot_idx, data):
+        qacc = physics.forward(stacked, robot_idx, data).qacc
+        d, cons = physics.step(stacked, robot_idx, data, data.ctrl, frame_skip, trace=_contacts)
         return qacc, d.qpos, d.qvel, cons
 
-    return jax.jit(jax.vmap(fwd_and_step))
+    return jax.jit(fwd_and_step)
 
 
 def _rollout_program(frame_skip: int):
-    import jax
-    from mujoco import mjx
+    """qpos (T, N, nq) after each of T control steps (`physics.step`) with controls (T, N, nu)."""
 
-    def rollout(m, d, ctrls):
+    def rollout(stacked, robot_idx, data, ctrls):
         def control_step(d, u):
-            d = d.replace(ctrl=u)
-            d = jax.lax.fori_loop(0, frame_skip, lambda _, x: mjx.step(m, x), d)
+            d = physics.step(stacked, robot_idx, d, u, frame_skip)
             return d, d.qpos
 
-        _, qpos = jax.lax.scan(control_step, d, ctrls)
-        return qpos
+        return jax.lax.scan(control_step, data, ctrls)[1]
 
-    return jax.jit(jax.vmap(rollout))
+    return jax.jit(rollout)
 
 
 def check_template(
@@ -279,30 +279,15 @@ def check_template(
     with different line searches happen to stop on a stiff contact state. ``ls_iterations``
     caps the template's line-search iterations (None: MuJoCo's 50; MuJoCo C keeps its own),
     to check that a cap changes nothing."""
-    import jax
-    import jax.numpy as jnp
-    import mujoco
-
-    from mmjax import physics
-    from unimals.robot import native_mjcf
-
     if jnp.zeros(()).dtype != jnp.float64:
         raise RuntimeError("check_template needs float64: set jax_enable_x64")
     lay, maps = template.layout, template.maps
     K, S = template.num_robots, num_states
     rng = np.random.default_rng(seed)
     m0 = template.mj_model
-
-    if solver_tolerance is not None:
-        opt = template.model.opt
-        template = dataclasses.replace(
-            template, model=template.model.replace(opt=opt.replace(tolerance=jnp.full_like(opt.tolerance, solver_tolerance)))
-        )
-    if ls_iterations is not None:
-        if ls_iterations < 1:
-            raise ValueError(f"ls_iterations must be positive, got {ls_iterations}")
-        template = dataclasses.replace(template, model=template.model.replace(
-            opt=template.model.opt.replace(ls_iterations=ls_iterations)))
+    if ls_iterations is not None and ls_iterations < 1:
+        raise ValueError(f"ls_iterations must be positive, got {ls_iterations}")
+    stacked = physics.prepare(template, ls_iterations=ls_iterations, tolerance=solver_tolerance)
     natives, samples, index = [], [], []
     qpos_t, qvel_t, ctrl_t = np.zeros((K, S, m0.nq)), np.zeros((K, S, m0.nv)), np.zeros((K, S, m0.nu))
     for k, robot in enumerate(template.robots):
@@ -320,17 +305,16 @@ def check_template(
         index.append((qa, va, cm))
 
     program = _template_programs(frame_skip)
-    robot_idx = jnp.asarray(np.repeat(np.arange(K), S))
 
     def run(dtype):
         cast = lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x  # noqa: E731
-        models = jax.tree.map(cast, physics.robot_models(template.model, robot_idx))
+        robot_idx = jnp.asarray(np.repeat(np.arange(K), S), jnp.int32)
         data = jax.tree.map(cast, physics.batch_data(template, K * S)).replace(
             qpos=jnp.asarray(qpos_t.reshape(K * S, -1), dtype),
             qvel=jnp.asarray(qvel_t.reshape(K * S, -1), dtype),
             ctrl=jnp.asarray(ctrl_t.reshape(K * S, -1), dtype),
         )
-        qacc, qpos, qvel, cons = program(models, data)
+        qacc, qpos, qvel, cons = program(jax.tree.map(cast, stacked), robot_idx, data)
         split = lambda x: np.asarray(x).reshape((K, S) + x.shape[1:])  # noqa: E731
         return split(qacc), split(qpos), split(qvel), [split(c) for c in cons]
 
@@ -340,11 +324,7 @@ def check_template(
             warnings.simplefilter("ignore", UserWarning)  # int64 index fields become int32
             qacc32, qpos32, _, _ = run(jnp.float32)
 
-    iterator = range(K)
-    if progress:
-        from tqdm import tqdm
-
-        iterator = tqdm(iterator, desc="native MuJoCo reference", file=sys.stderr)
+    iterator = tqdm(range(K), desc="native MuJoCo reference", file=sys.stderr, disable=not progress)
     results = []
     for k in iterator:
         native, (qpos, qvel, ctrl), (qa, va, _) = natives[k], samples[k], index[k]
@@ -376,21 +356,15 @@ def check_template(
         )
         results.append(r)
     if rollout_steps:
-        div = _rollout_divergence(template, natives, index, rollout_steps, frame_skip, rng)
+        div = _rollout_divergence(template, stacked, natives, index, rollout_steps, frame_skip, rng)
         for r, x in zip(results, div):
             r.rollout_qpos_div = float(x)
     return results
 
 
-def _rollout_divergence(template, natives, index, steps, frame_skip, rng):
-    """Max |qpos| difference over a rollout of ``steps`` control steps from the first sampled
-    (floating) state with the same random actions, template (float64) vs native."""
-    import jax
-    import jax.numpy as jnp
-    import mujoco
-
-    from mmjax import physics
-
+def _rollout_divergence(template, stacked, natives, index, steps, frame_skip, rng):
+    """Max |qpos| difference over a rollout of ``steps`` control steps from the rest pose with
+    the same random actions, template (float64) vs native."""
     K = template.num_robots
     m0 = template.mj_model
     qpos0 = np.zeros((K, m0.nq))
@@ -416,7 +390,8 @@ def _rollout_divergence(template, natives, index, steps, frame_skip, rng):
         ctrls_t[k][:, cm] = ctrl
     program = _rollout_program(frame_skip)
     data = physics.batch_data(template, K).replace(qpos=jnp.asarray(qpos0))
-    traj_t = np.asarray(program(template.model, data, jnp.asarray(ctrls_t)))
+    qpos = program(stacked, jnp.arange(K, dtype=jnp.int32), data, jnp.asarray(ctrls_t.transpose(1, 0, 2)))
+    traj_t = np.asarray(qpos).transpose(1, 0, 2)  # (K, steps, nq)
     out = np.zeros(K)
     for k in range(K):
         qa = index[k][0]
@@ -428,9 +403,6 @@ def _rollout_divergence(template, natives, index, steps, frame_skip, rng):
 
 
 def _print_table(results: list[RobotResult], summary: dict, wall: float):
-    from rich.console import Console
-    from rich.table import Table
-
     table = Table(title="padded template (MJX) vs native MuJoCo (C); float64 pass criteria, the rest are figures")
     cols = ("robot", "bodies", "dof", "qacc", "qpos", "qvel", "ghost qacc", "contacts", "dist",
             "normal", "point", "touching", "qacc plain C", "qacc f32", "qpos f32", "rollout50 |dq|", "pass")
@@ -461,6 +433,7 @@ def _print_table(results: list[RobotResult], summary: dict, wall: float):
     )
 
 
+@reports_user_errors
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m mmjax.template", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -484,26 +457,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     info.add_argument("--limit", type=int, default=None)
     info.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-
-    import jax
-
     with jax.enable_x64(True):  # scoped: callers in the same process keep their setting
         return _run(args)
 
 
 def _run(args) -> int:
-    from mmjax.template import TemplateError, build_template
-    from unimals.robot import RobotError, load_robot_dir
-
     t0 = time.time()
-    try:
-        robots = load_robot_dir(args.robot_dir, limit=args.limit, max_limbs=getattr(args, "max_limbs", 12))
-        template = build_template(
-            robots, keep_exclusions=not getattr(args, "drop_exclusions", False), progress=not args.json
-        )
-    except (RobotError, TemplateError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    robots = load_robot_dir(args.robot_dir, limit=args.limit, max_limbs=getattr(args, "max_limbs", 12))
+    template = build_template(robots, keep_exclusions=not getattr(args, "drop_exclusions", False),
+                              progress=not args.json)
     summary = template.summary()
     if args.command == "info":
         print(json.dumps(summary, indent=2) if args.json else "\n".join(f"{k}: {v}" for k, v in summary.items()))

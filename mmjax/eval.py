@@ -22,7 +22,7 @@ everything as JSON for a .json name); ``--json`` prints everything as JSON.
 from __future__ import annotations
 
 import argparse
-import csv
+import contextlib
 import dataclasses
 import json
 import math
@@ -31,12 +31,22 @@ import time
 from pathlib import Path
 from typing import Callable, Sequence
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+
+from mmjax.config import TASKS
+from mmjax.envs import make_env
+from mmjax.errors import UserError, reports_user_errors
+from mmjax.files import write_json, write_records
+from mmjax.policy import LoadedPolicy, load_policy
+from mmjax.ppo import normalize
+from unimals.robot import BUNDLED_TRAIN, Robot, load_robot_dir, robot_files
 
 DEFAULT_TRIALS = 10
 
 
-class EvalError(ValueError):
+class EvalError(UserError):
     """A robot folder, task or option the policy cannot be evaluated on; the message says why."""
 
 
@@ -99,16 +109,6 @@ class EvalResult:
         return {"summary": self.summary(), "robots": self.per_robot()}
 
 
-def write_csv(rows: Sequence[dict], path: str | Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    return path
-
-
 # --------------------------------------------------------------------------------------------
 # Env for a policy
 # --------------------------------------------------------------------------------------------
@@ -116,14 +116,9 @@ def write_csv(rows: Sequence[dict], path: str | Path) -> Path:
 
 def load_robots_for(policy, robots_dir: str | Path, limit: int | None = None) -> list:
     """The robots of a folder, refusing (EvalError) any with more limbs than the model has tokens."""
-    from unimals.robot import RobotError, load_robot_dir, robot_files
-
     max_limbs = policy.config.model.max_limbs
-    try:
-        files = robot_files(robots_dir)[:limit] if limit else robot_files(robots_dir)
-        robots = load_robot_dir(robots_dir, limit=limit, max_limbs=10**6)
-    except RobotError as e:
-        raise EvalError(str(e)) from None
+    files = robot_files(robots_dir)[:limit] if limit else robot_files(robots_dir)
+    robots = load_robot_dir(robots_dir, limit=limit, max_limbs=10**6)
     too_big = [(f.stem, len(r.limbs)) for f, r in zip(files, robots) if len(r.limbs) > max_limbs]
     if too_big:
         listed = ", ".join(f"{n} ({k})" for n, k in too_big[:5]) + (" ..." if len(too_big) > 5 else "")
@@ -134,28 +129,43 @@ def load_robots_for(policy, robots_dir: str | Path, limit: int | None = None) ->
     return robots
 
 
+def policy_and_robots(run: str | Path, step: int | None = None, robots: str | Path | None = None,
+                      limit: int | None = None) -> tuple[LoadedPolicy, Path, list[Robot]]:
+    """(policy, robot folder, its robots) for the command lines: the checkpoint of `run` and the
+    robots of `robots`, by default the run's own training robots (its folder and
+    ``--num-robots``). Refuses robots the model cannot take (`load_robots_for`)."""
+    policy = load_policy(run, step)
+    train = policy.config.train
+    folder = Path(robots or train.robots or BUNDLED_TRAIN)
+    limit = limit or (None if robots else train.num_robots or None)
+    return policy, folder, load_robots_for(policy, folder, limit)
+
+
+def robots_named(robots: Sequence[Robot], names: Sequence[str], folder) -> list[Robot]:
+    """The robots called `names`, in that order; EvalError naming the missing ones."""
+    by_name = {r.name: r for r in robots}
+    missing = [n for n in names if n not in by_name]
+    if missing:
+        raise EvalError(f"{folder}: no robot named {', '.join(missing)}")
+    return [by_name[n] for n in names]
+
+
 def make_eval_env(policy, robots, task: str | None = None, num_envs: int = 1, episode_length: int | None = None):
     """An env of `robots` for `task` (default: the run's) with the run's env settings, its
     token count = the model's; refuses a task whose inputs the model cannot take."""
-    import dataclasses as dc
-
-    from mmjax.envs import TASKS, make_env, template_for
-
     cfg = policy.config
-    task = task or cfg.env.task
+    task = task or cfg.train.task
     if task not in TASKS:
         raise EvalError(f"--task {task!r}: choose one of {', '.join(TASKS)}")
-    env_cfg = dc.replace(cfg.env, task=task, num_envs=int(num_envs))
-    if episode_length:
-        env_cfg = dc.replace(env_cfg, episode_length=int(episode_length))
-    m = cfg.model
+    env_cfg = dataclasses.replace(cfg.env, episode_length=int(episode_length)) if episode_length else cfg.env
+    m = policy.spec
     if (m.arch == "per_robot_mlp" or m.context_token != "none") and len(robots) != m.num_robots:
         raise EvalError(f"{policy.name} ({m.arch}, context {m.context_token}) knows its {m.num_robots} training "
                         f"robots by index; it cannot be evaluated on {len(robots)} other robots")
     has_hfield = task != "ft"
     if m.uses_hfield and not has_hfield:
         raise EvalError(f"{policy.name} was trained with a heightmap input (task {cfg.train.task}); task ft has none")
-    env = make_env(template_for(list(robots), env_cfg, max_limbs=m.max_limbs), env_cfg)
+    env = make_env(list(robots), env_cfg, task, int(num_envs), max_limbs=m.max_limbs)
     if env.token_dim != m.token_dim or (m.uses_hfield and env.hfield_dim != m.hfield_dim):
         raise EvalError(f"env observations ({env.token_dim} token features, heightmap {env.hfield_dim}) do not "
                         f"match the model's ({m.token_dim}, {m.hfield_dim})")
@@ -171,9 +181,6 @@ def make_episode_fn(policy, env, deterministic: bool = True) -> Callable:
     """run(params, obs_stats, robot_idx (N,), key) -> (returns, lengths, done), each (N,): reset env i
     on robot robot_idx[i], step all envs for the env's episode length in one lax.scan, and keep
     each env's first episode. Pure; jit it."""
-    import jax
-    import jax.numpy as jnp
-
     act = policy.act_fn
     T = env.config.episode_length
     probs = jnp.full((env.num_robots,), 1.0 / env.num_robots)
@@ -205,10 +212,6 @@ class Evaluator:
     same architecture (``policy=``; the parameters are arguments of the program)."""
 
     def __init__(self, policy, env, deterministic: bool = True, device_lock=None):
-        import contextlib
-
-        import jax
-
         self.policy, self.env, self.deterministic = policy, env, deterministic
         # a context manager around each device run (not the compile), e.g. a file lock that keeps
         # the evaluation from overlapping another process's timed benchmark on the same device
@@ -226,12 +229,9 @@ class Evaluator:
 
     def compatible(self, policy) -> bool:
         a, b = self.policy.config, policy.config
-        return a.model == b.model and a.ppo.obs_clip == b.ppo.obs_clip and a.ppo.norm_eps == b.ppo.norm_eps
+        return self.policy.spec == policy.spec and a.ppo.obs_clip == b.ppo.obs_clip and a.ppo.norm_eps == b.ppo.norm_eps
 
     def __call__(self, trials: int = DEFAULT_TRIALS, seed: int = 0, policy=None) -> EvalResult:
-        import jax
-        import jax.numpy as jnp
-
         policy = policy or self.policy
         if not self.compatible(policy):
             raise EvalError(f"{policy.name}: another architecture than {self.policy.name}; build its own Evaluator")
@@ -261,16 +261,18 @@ class Evaluator:
         lengths = np.concatenate(lens)[: jobs.size].reshape(K, trials)
         return EvalResult(
             robots=tuple(r.name for r in env.template.robots), returns=returns, lengths=lengths,
-            task=env.config.task, deterministic=self.deterministic, seed=seed, policy=policy.name,
+            task=env.task, deterministic=self.deterministic, seed=seed, policy=policy.name,
             episode_length=env.config.episode_length, eval_s=eval_s, compile_s=self.compile_s,
         )
 
 
-def evaluate(policy, robots_dir: str | Path, task: str | None = None, *, trials: int = DEFAULT_TRIALS,
-             seed: int = 0, deterministic: bool = True, episode_length: int | None = None,
-             limit: int | None = None, max_envs: int = 4096) -> EvalResult:
-    """Load the robots, build the env (min(K * trials, max_envs) envs) and evaluate."""
-    robots = load_robots_for(policy, robots_dir, limit)
+def evaluate(policy, robots: str | Path | Sequence[Robot], task: str | None = None, *,
+             trials: int = DEFAULT_TRIALS, seed: int = 0, deterministic: bool = True,
+             episode_length: int | None = None, limit: int | None = None, max_envs: int = 4096) -> EvalResult:
+    """Evaluate on `robots` (a folder, loaded with `load_robots_for`, or the robots): build the
+    env (min(K * trials, max_envs) envs) and run the trials."""
+    if isinstance(robots, (str, Path)):
+        robots = load_robots_for(policy, robots, limit)
     env = make_eval_env(policy, robots, task, min(len(robots) * trials, max_envs), episode_length)
     return Evaluator(policy, env, deterministic)(trials, seed)
 
@@ -321,11 +323,6 @@ def rollout_trajectory(policy, env, robot_idx, steps: int, seed: int = 0, determ
     (T+1, N, H) raw, reward (T, N), alive (T+1, N) (False from the step after the episode's
     end: auto-reset states are not part of it), terrain (N, ...) the physics elevation data,
     limb_parent (N, L) and robot_idx (N,) (the model's `RobotStructure`)."""
-    import jax
-    import jax.numpy as jnp
-
-    from mmjax.ppo import normalize
-
     act = policy.act_fn
     ppo = policy.config.ppo
     probs = jnp.full((env.num_robots,), 1.0 / env.num_robots)
@@ -381,6 +378,7 @@ def _print_table(result: EvalResult, summary: dict, out=print) -> None:
         f"{summary['length_mean']:.1f}; {summary['eval_s']:.1f} s on device (+ {summary['compile_s']:.1f} s compile)")
 
 
+@reports_user_errors
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m mmjax.eval", description=__doc__.split("\n\n")[0])
     p.add_argument("--run", required=True, help="training run folder, or one checkpoint RUN/checkpoints/STEP")
@@ -402,35 +400,20 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: --{name.replace('_', '-')} must be >= 1", file=sys.stderr)
             return 2
 
-    from mmjax.policy import PolicyError, load_policy
-    from mmjax.template import TemplateError
-
-    try:
-        policy = load_policy(args.run, args.step)
-        robots_dir = args.robots or policy.config.train.robots or str(_bundled_train())
-        limit = args.limit or (None if args.robots else policy.config.train.num_robots or None)
-        result = evaluate(policy, robots_dir, args.task, trials=args.trials, seed=args.seed,
-                          deterministic=not args.stochastic, episode_length=args.episode_length,
-                          limit=limit, max_envs=args.max_envs)
-    except (PolicyError, EvalError, TemplateError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    policy, _, robots = policy_and_robots(args.run, args.step, args.robots, args.limit)
+    result = evaluate(policy, robots, args.task, trials=args.trials, seed=args.seed, deterministic=not args.stochastic,
+                      episode_length=args.episode_length, max_envs=args.max_envs)
     summary = result.summary(seed=args.seed)
     if args.out:
         if args.out.endswith(".json"):
-            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-            Path(args.out).write_text(json.dumps(result.to_dict(), indent=2) + "\n")
+            write_json(args.out, result.to_dict())
         else:
-            write_csv(result.per_robot(), args.out)
+            write_records(args.out, result.per_robot())
     if args.json:
         print(json.dumps(result.to_dict(), indent=2))
     else:
         _print_table(result, summary)
     return 0
-
-
-def _bundled_train() -> Path:
-    return Path(__file__).resolve().parents[1] / "unimals" / "data" / "train"
 
 
 if __name__ == "__main__":

@@ -25,7 +25,9 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 
-from mmjax.config import FinetuneConfig
+from mmjax.config import FinetuneConfig, load_json
+from mmjax.policy import read_checkpoint, resolve_checkpoint
+from mmjax.ppo import update_obs_stats
 
 
 def param_name(path) -> str:
@@ -125,13 +127,10 @@ def transfer_params(target, source, source_name: str = "source"):
 
 
 def init_from_checkpoint(cfg, carry, optimizer):
-    """The trainer's fresh `TrainCarry` (or the toy env's) started from cfg.finetune.init_from:
+    """The trainer's fresh `TrainCarry` started from cfg.finetune.init_from:
     parameters transferred, optimiser state re-initialised for them, and (init_obs_stats) the
     source's observation statistics, merged with this run's initial reset observation as a
     fresh run's are. Returns (carry, TransferReport)."""
-    from mmjax.policy import read_checkpoint
-    from mmjax.ppo import update_obs_stats
-
     ft = cfg.finetune
     _, src_params, src_stats, _, run, step = read_checkpoint(ft.init_from)
     params, report = transfer_params(carry.train.params, src_params, f"{run}@{step}")
@@ -154,8 +153,5 @@ def init_from_checkpoint(cfg, carry, optimizer):
 
 def source_config(path: str | Path):
     """The Config of the run a --init-from path points into."""
-    from mmjax.config import load_json
-    from mmjax.policy import resolve_checkpoint
-
     run, _ = resolve_checkpoint(path)
     return load_json(run / "config.json")

@@ -11,15 +11,17 @@ one uninterrupted run.
 
 from __future__ import annotations
 
+import argparse
 import csv
 import math
-import os
 import sys
 import warnings
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
+
+from mmjax.files import write_csv
 
 # Columns that depend on wall-clock time: everything else is reproducible exactly on CPU.
 TIMING_COLUMNS = ("time_s", "steps_per_s", "iteration_s")
@@ -115,7 +117,7 @@ class MetricsLogger:
         self._file = None
         self.tb = None
         if tensorboard:
-            try:
+            try:  # optional: TensorBoard events only where it is installed
                 from tensorboardX import SummaryWriter
             except ImportError:
                 warnings.warn("tensorboardX is not installed: no TensorBoard events (pip install tensorboardX)")
@@ -128,15 +130,7 @@ class MetricsLogger:
         if not header:
             return
         keep = [r for r in rows if r["iteration"] <= iteration]
-        tmp = self.csv_path.with_suffix(".csv.tmp")
-        with open(tmp, "w", newline="") as f:
-            writer = csv.writer(f)
-            writer.writerow(header)
-            for r in keep:
-                writer.writerow([_format(_intify(h, r[h])) for h in header])
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, self.csv_path)
+        write_csv(self.csv_path, header, ([_format(_intify(h, r[h])) for h in header] for r in keep))
         self.header = header
 
     def log(self, row: dict[str, float]) -> None:
@@ -185,14 +179,21 @@ def _intify(name: str, v: float):
     return v
 
 
-def plot_curve(out_dir: str | Path, path: str | Path | None = None) -> Path:
-    """Learning curve from OUT/metrics.csv: mean return over robots (each robot's last 10
-    episodes) and this iteration's episode returns against env steps; mean episode length."""
+def pyplot():
+    """matplotlib.pyplot with the file-only Agg backend. Imported when a figure is drawn: it is
+    slow to import, and the backend must be chosen before pyplot is."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def plot_curve(out_dir: str | Path, path: str | Path | None = None) -> Path:
+    """Learning curve from OUT/metrics.csv: mean return over robots (each robot's last 10
+    episodes) and this iteration's episode returns against env steps; mean episode length."""
+    plt = pyplot()
     out_dir = Path(out_dir)
     path = Path(path) if path else out_dir / "curve.png"
     _, rows = read_csv(out_dir / "metrics.csv")
@@ -222,11 +223,7 @@ def plot_comparison(runs: Sequence[str | Path], path: str | Path, labels: Sequen
                     title: str = "") -> Path:
     """Mean return over robots of several runs against env steps and against wall time (the
     runs' own ``time_s``: setup and compile excluded, sessions of a resumed run summed)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     labels = list(labels) if labels else [Path(r).name for r in runs]
     if len(labels) != len(runs):
         raise ValueError(f"{len(runs)} runs but {len(labels)} labels")
@@ -251,8 +248,6 @@ def plot_comparison(runs: Sequence[str | Path], path: str | Path, labels: Sequen
 
 
 def main(argv: list[str] | None = None) -> int:
-    import argparse
-
     argv = sys.argv[1:] if argv is None else argv
     p = argparse.ArgumentParser(prog="python -m mmjax.metrics", description="Plots of training runs.")
     sub = p.add_subparsers(dest="command", required=True)

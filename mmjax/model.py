@@ -47,9 +47,30 @@ import jax.numpy as jnp
 import numpy as np
 
 from mmjax.config import ModelConfig
-from mmjax.envs.observations import TOKEN_DIM, TOKEN_SLICES
+from mmjax.envs.observations import HFIELD_DIM, TOKEN_DIM, TOKEN_SLICES
 
 LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelSpec(ModelConfig):
+    """A network completely: the user's `ModelConfig` and the sizes of its inputs, which the
+    env (or a run's record of it) gives: features per token, the heightmap's width, the number
+    of robots K (per_robot_mlp and the context token know robots by index)."""
+
+    token_dim: int = TOKEN_DIM
+    hfield_dim: int = HFIELD_DIM
+    num_robots: int = 1
+
+    @staticmethod
+    def of(cfg: ModelConfig, **dims) -> ModelSpec:
+        """`cfg` with the input sizes `dims` (token_dim, hfield_dim, num_robots)."""
+        return ModelSpec(**{f.name: getattr(cfg, f.name) for f in dataclasses.fields(ModelConfig)}, **dims)
+
+    @property
+    def config(self) -> ModelConfig:
+        """The user's part."""
+        return ModelConfig(**{f.name: getattr(self, f.name) for f in dataclasses.fields(ModelConfig)})
 
 
 def uniform_init(bound: float):
@@ -137,7 +158,7 @@ class SelfAttention(nn.Module):
 class EncoderBlock(nn.Module):
     """Pre-LayerNorm `TransformerEncoderLayer` with ReLU FFN; dropouts as PyTorch places them."""
 
-    cfg: ModelConfig
+    cfg: ModelSpec
 
     @nn.compact
     def __call__(self, h, key_padding_mask, dropout_keys):
@@ -182,7 +203,7 @@ class RobotStructure(NamedTuple):
         return RobotStructure(obs.robot_idx, obs.limb_parent)
 
 
-def example_structure(cfg: ModelConfig, batch: int = 1) -> RobotStructure:
+def example_structure(cfg: ModelSpec, batch: int = 1) -> RobotStructure:
     """Robot 0, every token a root, for `init`."""
     return RobotStructure(jnp.zeros((batch,), jnp.int32), jnp.full((batch, cfg.max_limbs), -1, jnp.int32))
 
@@ -204,14 +225,14 @@ def token_feature_indices(obs: str) -> np.ndarray | None:
     return np.sort(np.concatenate([np.arange(TOKEN_SLICES[n].start, TOKEN_SLICES[n].stop) for n in names]))
 
 
-def network_token_dim(cfg: ModelConfig) -> int:
+def network_token_dim(cfg: ModelSpec) -> int:
     """Width of the tokens the networks see (`select_token_features`)."""
     idx = token_feature_indices(cfg.obs)
     width = cfg.token_dim if idx is None else len(idx)
     return width + (2 if cfg.obs == "ao" else 0)
 
 
-def select_token_features(cfg: ModelConfig, tokens):
+def select_token_features(cfg: ModelSpec, tokens):
     """(B, L, 52) normalised tokens -> the features of the `obs` variant, before any parameter,
     so nothing of the dropped features can reach the network. ao appends a (torso, limb)
     one-hot: the torso is token 0 in every depth-first order, the augmented ones included."""
@@ -228,7 +249,7 @@ def select_token_features(cfg: ModelConfig, tokens):
     return x
 
 
-def context_dim(cfg: ModelConfig) -> int:
+def context_dim(cfg: ModelSpec) -> int:
     """Width of the robot-ID code: ceil(log2 K) bits (at least 1) or K, 0 without context."""
     if cfg.context_token == "binary":
         return max(1, (cfg.num_robots - 1).bit_length())
@@ -237,7 +258,7 @@ def context_dim(cfg: ModelConfig) -> int:
     return 0
 
 
-def robot_context(cfg: ModelConfig, robot_idx):
+def robot_context(cfg: ModelSpec, robot_idx):
     """(B, context_dim) robot-ID code (binary: bit i of the index at column i)."""
     if cfg.context_token == "binary":
         bits = jnp.arange(context_dim(cfg))
@@ -245,7 +266,7 @@ def robot_context(cfg: ModelConfig, robot_idx):
     return jax.nn.one_hot(robot_idx, cfg.num_robots, dtype=jnp.float32)
 
 
-def _fuse_and_decode(cfg: ModelConfig, h, hfield, out_dim: int):
+def _fuse_and_decode(cfg: ModelSpec, h, hfield, out_dim: int):
     """Late heightmap fusion and the per-token decoder (§8.2 steps 4-5) on (B, L, D) features;
     called inside a module's compact method, so the layers are that module's."""
     if cfg.uses_hfield:
@@ -279,7 +300,7 @@ class LimbTransformer(nn.Module):
     becomes one extra always-real token after the L limb tokens, embedded by its own linear
     layer without a position; only the limb tokens are decoded."""
 
-    cfg: ModelConfig
+    cfg: ModelSpec
     out_dim: int
 
     @nn.compact
@@ -363,7 +384,7 @@ class TreeGNN(nn.Module):
     Needs `structure.limb_parent`. A robot-ID context is appended to every token's features.
     Returns (B, L, out_dim)."""
 
-    cfg: ModelConfig
+    cfg: ModelSpec
     out_dim: int
 
     @nn.compact
@@ -393,7 +414,7 @@ def flat_mlp_input(tokens, obs_padding_mask, hfield=None, context=None):
     return jnp.concatenate(parts, axis=-1)
 
 
-def flat_input_dim(cfg: ModelConfig) -> int:
+def flat_input_dim(cfg: ModelSpec) -> int:
     hfield = cfg.hfield_dim if cfg.uses_hfield else 0
     return cfg.max_limbs * (network_token_dim(cfg) + 1) + hfield + context_dim(cfg)
 
@@ -402,7 +423,7 @@ class FlatMLP(nn.Module):
     """Multi-task MLP: `flat_mlp_input` -> ReLU layers of `mlp_hidden_dims` -> out_dim (last
     layer U(+-decoder_init), bias 0, as the Transformer's decoder). Returns (B, out_dim)."""
 
-    cfg: ModelConfig
+    cfg: ModelSpec
     out_dim: int
 
     @nn.compact
@@ -440,7 +461,7 @@ class PerRobotMLP(nn.Module):
     through the MLP of `structure.robot_idx`, all K in one jitted program. Returns
     (B, out_dim)."""
 
-    cfg: ModelConfig
+    cfg: ModelSpec
     out_dim: int
 
     @nn.compact
@@ -475,7 +496,7 @@ class ActorCritic(nn.Module):
     robot-ID context token.
     """
 
-    cfg: ModelConfig
+    cfg: ModelSpec
 
     def setup(self):
         cfg = self.cfg
@@ -518,7 +539,7 @@ class ActorCritic(nn.Module):
         return mean, self.log_std(), value
 
 
-def example_inputs(cfg: ModelConfig, batch: int = 1):
+def example_inputs(cfg: ModelSpec, batch: int = 1):
     """Zeros of the right shapes for `init` (token 0 real, the rest padding)."""
     tokens = jnp.zeros((batch, cfg.max_limbs, cfg.token_dim), jnp.float32)
     mask = jnp.ones((batch, cfg.max_limbs), bool).at[:, 0].set(False)
@@ -552,7 +573,7 @@ PER_ROBOT_MIN_WIDTH = 32
 
 
 @functools.lru_cache(maxsize=None)
-def mlp_hidden_dims(cfg: ModelConfig) -> tuple[int, ...]:
+def mlp_hidden_dims(cfg: ModelSpec) -> tuple[int, ...]:
     """Hidden widths of the MLP baselines: `cfg.mlp_dims`, or `MLP_AUTO_LAYERS` equal layers of
     the width (a multiple of 8) whose actor + critic parameter count, times K for per_robot_mlp,
     is nearest to the Transformer's for the same inputs and heads (`parameter_counts` of
@@ -580,7 +601,7 @@ def count_params(tree) -> int:
     return int(sum(x.size for x in jax.tree_util.tree_leaves(tree)))
 
 
-def parameter_counts(cfg: ModelConfig) -> dict[str, int]:
+def parameter_counts(cfg: ModelSpec) -> dict[str, int]:
     """Trainable parameters per network, without allocating them (shape evaluation only)."""
     model = ActorCritic(cfg, parent=None)  # top-level even when called inside another module
     shapes = jax.eval_shape(lambda k: init_params(model, k), jax.random.key(0))

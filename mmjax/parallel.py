@@ -147,10 +147,11 @@ def place(carry: TrainCarry, mesh: Mesh) -> TrainCarry:
 
 
 def shard_env_config(env_cfg, num_shards: int):
-    """The EnvConfig of one shard: N / D envs, and an explicit per-step terrain budget
-    (max_terrain_resets) divided among the shards (rounded up). The default budget is then each
-    shard's own, min(N/D, max(8, N/D // 16)): the run's N // 16 for N/D >= 128, more below."""
+    """The EnvConfig of one of `num_shards` shards (each steps N / D envs): an explicit per-step
+    terrain budget (max_terrain_resets) divided among the shards (rounded up). The default
+    budget is then each shard's own, min(N/D, max(8, N/D // 16)): the run's N // 16 for
+    N/D >= 128, more below."""
     budget = env_cfg.max_terrain_resets
-    if budget is not None:
-        budget = -(-budget // num_shards)
-    return dataclasses.replace(env_cfg, num_envs=env_cfg.num_envs // num_shards, max_terrain_resets=budget)
+    if budget is None or num_shards == 1:
+        return env_cfg
+    return dataclasses.replace(env_cfg, max_terrain_resets=-(-budget // num_shards))

@@ -16,21 +16,24 @@ stochastic = a Gaussian sample with dropout as at rollout time.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import functools
+import shutil
 from pathlib import Path
 from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
 
-from mmjax.checkpoint import complete_steps, restore_subtrees
-from mmjax.config import Config, PPOConfig, load_json
-from mmjax.model import ActorCritic, RobotStructure, init_params
+from mmjax.checkpoint import Checkpointer, complete_steps, restore_subtrees
+from mmjax.config import RUN_RECORD, Config, PPOConfig, load_json, read_record
+from mmjax.errors import UserError, reports_user_errors
+from mmjax.model import ActorCritic, ModelSpec, RobotStructure, init_params
 from mmjax.ppo import RunningStats, make_policy_fns, normalize
 
 
-class PolicyError(ValueError):
+class PolicyError(UserError):
     """A path that is not a usable run or checkpoint; the message says why."""
 
 
@@ -94,7 +97,8 @@ def make_act(model: ActorCritic, ppo: PPOConfig) -> Callable:
 @dataclasses.dataclass(frozen=True)
 class LoadedPolicy:
     """A run's policy at one checkpoint: `config` is the run's config.json, `model` the
-    network it describes, `params` / `obs_stats` the checkpoint's."""
+    network it describes (with the input sizes of its run.json), `params` / `obs_stats` the
+    checkpoint's."""
 
     config: Config
     model: ActorCritic
@@ -103,6 +107,11 @@ class LoadedPolicy:
     run_dir: Path
     step: int
     meta: dict
+
+    @property
+    def spec(self) -> ModelSpec:
+        """The network: the run's model config with the input sizes of its run.json."""
+        return self.model.cfg
 
     @property
     def act_fn(self) -> Callable:
@@ -121,10 +130,18 @@ class LoadedPolicy:
         return f"{self.run_dir.name}@{self.step}"
 
 
+def model_spec(run_dir: str | Path, cfg: Config) -> ModelSpec:
+    """The network of a run: its config's model with the input sizes its run.json records."""
+    dims = read_record(run_dir).get("model")
+    if not dims:
+        raise PolicyError(f"{run_dir}: no {RUN_RECORD} (the network's input sizes); not a complete training run")
+    return ModelSpec.of(cfg.model, **dims)
+
+
 def load_policy(run_dir: str | Path, step: int | None = None) -> LoadedPolicy:
     """The policy of a run folder (latest checkpoint, or `step`) or of one checkpoint folder."""
     cfg, params, obs_stats, meta, run, step = read_checkpoint(run_dir, step)
-    model = ActorCritic(cfg.model)
+    model = ActorCritic(model_spec(run, cfg))
     expected = jax.eval_shape(lambda k: init_params(model, k), jax.random.key(0))
     got = jax.tree.map(lambda x: x.shape, params)
     want = jax.tree.map(lambda x: x.shape, expected)
@@ -145,10 +162,6 @@ def export_policy(run_dir: str | Path, out_dir: str | Path, step: int | None = N
     and one checkpoint holding only ``train/params`` and ``obs_stats`` (a full checkpoint also
     holds the optimiser and every env's physics state, several times the size). It cannot be
     resumed, only evaluated, rendered or fine-tuned from (``--init-from``)."""
-    import shutil
-
-    from mmjax.checkpoint import Checkpointer
-
     run, step = resolve_checkpoint(run_dir, step)
     out = Path(out_dir)
     if out.resolve() == run.resolve():
@@ -157,7 +170,7 @@ def export_policy(run_dir: str | Path, out_dir: str | Path, step: int | None = N
         raise PolicyError(f"{out} already holds checkpoints; choose a new folder")
     _, params, obs_stats, meta, _, _ = read_checkpoint(run, step)
     out.mkdir(parents=True, exist_ok=True)
-    for name in ("config.json", "metrics.csv", "curve.png", "summary.json"):
+    for name in ("config.json", RUN_RECORD, "metrics.csv", "curve.png", "summary.json"):
         if (run / name).is_file():
             shutil.copy2(run / name, out / name)
     tree = {"train": {"params": params},
@@ -168,9 +181,8 @@ def export_policy(run_dir: str | Path, out_dir: str | Path, step: int | None = N
     return out
 
 
+@reports_user_errors
 def main(argv: list[str] | None = None) -> int:
-    import argparse
-
     p = argparse.ArgumentParser(prog="python -m mmjax.policy",
                                 description="Policy files of training runs.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -180,10 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("out", help="new folder")
     e.add_argument("--step", type=int, default=None, help="checkpoint (default: the latest)")
     args = p.parse_args(argv)
-    try:
-        out = export_policy(args.run, args.out, args.step)
-    except PolicyError as err:
-        p.error(str(err))
+    out = export_policy(args.run, args.out, args.step)
     size = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
     check = load_policy(out)  # the export reads back as a policy
     print(f"exported {args.run} -> {out} ({size / 2**20:.1f} MiB); check: "

@@ -21,9 +21,10 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from mmjax.config import BalanceConfig, FidelityConfig, ModelConfig, PPOConfig
+from mmjax.config import BalanceConfig, FidelityConfig, PPOConfig
 from mmjax.model import (
     ActorCritic,
+    ModelSpec,
     apply_model,
     init_params,
     masked_gaussian_entropy,
@@ -89,7 +90,7 @@ def update_running_stats(stats: RunningStats, x, weight=None, axis_name=None) ->
     return RunningStats(mean=mean, var=m2 / total, count=count)
 
 
-def init_obs_stats(cfg: ModelConfig) -> RunningStats:
+def init_obs_stats(cfg: ModelSpec) -> RunningStats:
     """Per-element statistics of the (L, F) token array, one count per token slot."""
     return init_running_stats((cfg.max_limbs, cfg.token_dim), (cfg.max_limbs, 1))
 
@@ -411,6 +412,19 @@ class _Minibatch(NamedTuple):
     structure: Any
 
 
+def shard_sizes(cfg: PPOConfig, num_shards: int) -> tuple[int, int]:
+    """(envs, minibatch samples) of one of `num_shards` data-parallel shards: the run's totals
+    split evenly. Raises ValueError when they do not divide."""
+    problems = [f"{name} {total} is not divisible by the {num_shards} devices ({why})"
+                for name, total, why in (("--envs", cfg.num_envs, "each device steps N / D envs"),
+                                         ("--ppo.minibatch-size", cfg.minibatch_size,
+                                          "each device computes minibatch-size / D samples of every minibatch"))
+                if total % num_shards]
+    if problems:
+        raise ValueError("; ".join(problems))
+    return cfg.num_envs // num_shards, cfg.minibatch_size // num_shards
+
+
 def make_update_fn(
     model: ActorCritic,
     optimizer: optax.GradientTransformation,
@@ -444,10 +458,7 @@ def make_update_fn(
     num_minibatches = cfg.num_minibatches
     if num_minibatches < 1:
         raise ValueError(f"minibatch_size {cfg.minibatch_size} > samples per iteration {cfg.batch_size}")
-    if cfg.minibatch_size % num_shards or cfg.num_envs % num_shards:
-        raise ValueError(f"num_envs {cfg.num_envs} and minibatch_size {cfg.minibatch_size} must be divisible "
-                         f"by the {num_shards} shards")
-    minibatch_size = cfg.minibatch_size // num_shards  # this shard's part of each minibatch
+    _, minibatch_size = shard_sizes(cfg, num_shards)  # this shard's part of each minibatch
     num_steps = cfg.epochs * num_minibatches
     kl_limit = jnp.inf if cfg.kl_early_stop is None else cfg.kl_early_stop
 
@@ -616,6 +627,20 @@ def init_balance_state(num_robots: int) -> BalanceState:
     )
 
 
+def rank_by_robot(robot_ids, episode_done, num_robots: int):
+    """Completed episodes (any shape, read where `episode_done`) grouped by robot in (step, env)
+    order: (order, segment, rank, real), flat. `order` sorts the flattened episodes by robot
+    (stable; unfinished ones last, with the sentinel robot K); `segment` is the robot of each
+    sorted entry, `rank` its 0-based index among its robot's new episodes, `real` whether it is
+    a completed episode. Per-robot statistics fold the episodes in this order."""
+    done = episode_done.reshape(-1).astype(bool)
+    segment = jnp.where(done, robot_ids.reshape(-1), num_robots)  # unfinished -> sentinel K
+    order = jnp.argsort(segment, stable=True)
+    segment = segment[order]
+    rank = jnp.arange(segment.shape[0]) - jnp.searchsorted(segment, segment, side="left")
+    return order, segment, rank, segment < num_robots
+
+
 def update_episode_length_ema(state: BalanceState, robot_ids, episode_lengths, episode_done, cfg: BalanceConfig):
     """Fold the completed episodes of a rollout into the per-robot EMA, exactly as if processed
     one at a time in (step, env) order: a robot's first `seed_episodes` lengths seed E_k with
@@ -627,13 +652,8 @@ def update_episode_length_ema(state: BalanceState, robot_ids, episode_lengths, e
     EMA in closed form E_new = d^n E_base + sum_i alpha d^(n-1-i) len_i with d = 1 - alpha.
     """
     num_robots = state.episode_count.shape[0]
-    done = episode_done.reshape(-1).astype(bool)
-    segment = jnp.where(done, robot_ids.reshape(-1), num_robots)  # unfinished -> sentinel K
-    order = jnp.argsort(segment, stable=True)
-    segment = segment[order]
+    order, segment, rank, real = rank_by_robot(robot_ids, episode_done, num_robots)
     lengths = episode_lengths.reshape(-1)[order].astype(jnp.float32)
-    rank = jnp.arange(segment.shape[0]) - jnp.searchsorted(segment, segment, side="left")
-    real = segment < num_robots
 
     def per_robot_sum(x):
         return jax.ops.segment_sum(x, segment, num_segments=num_robots + 1)[:num_robots]
@@ -656,14 +676,15 @@ def update_episode_length_ema(state: BalanceState, robot_ids, episode_lengths, e
     return state.replace(episode_length_ema=ema, episode_count=count_after, seed_sum=seed_sum)
 
 
-def balance_weights(episode_length_ema, iteration, cfg: BalanceConfig):
-    """Normalised P_k ~ (max_len / E_k)^beta, uniform if disabled or iteration < warmup_iters.
+def balance_weights(episode_length_ema, iteration, cfg: BalanceConfig, max_episode_length: int):
+    """Normalised P_k ~ (max_len / E_k)^beta (max_len: the env's time limit), uniform if
+    disabled or iteration < warmup_iters.
 
     A robot without an estimate yet (fewer than seed_episodes finished; the reference's E_k = -1
     would give a negative weight and crash) gets the largest weight among estimated robots, so it
     is drawn often until it has one; with no estimate at all the weights are uniform."""
     known = episode_length_ema > 0
-    raw = (cfg.max_episode_length / jnp.where(known, episode_length_ema, 1.0)) ** cfg.prob_alpha
+    raw = (max_episode_length / jnp.where(known, episode_length_ema, 1.0)) ** cfg.prob_alpha
     fallback = jnp.where(jnp.any(known), jnp.max(jnp.where(known, raw, 0.0)), 1.0)
     weights = jnp.where(known, raw, fallback)
     uniform = jnp.ones_like(weights)
@@ -678,6 +699,7 @@ def update_balance(
     episode_done,
     iteration,
     cfg: BalanceConfig,
+    max_episode_length: int,
     without_lag: bool = True,
 ) -> BalanceState:
     """After iteration `iteration` (0-based, just finished): fold in its completed episodes and
@@ -685,23 +707,19 @@ def update_balance(
     (the reference) the list written one iteration earlier goes into use, so episodes started in
     iteration k draw from the list written after k-2 (the initial uniform one for k <= 1)."""
     state = update_episode_length_ema(state, robot_ids, episode_lengths, episode_done, cfg)
-    new_probs = balance_weights(state.episode_length_ema, iteration, cfg)
+    new_probs = balance_weights(state.episode_length_ema, iteration, cfg, max_episode_length)
     if without_lag:
         return state.replace(probs=new_probs, next_probs=new_probs)
     return state.replace(probs=state.next_probs, next_probs=new_probs)
 
 
-def draw_robots(key, probs, shape):
-    """Robot indices for resetting envs, i.i.d. from the balancing probabilities."""
-    return jax.random.categorical(key, jnp.log(probs), shape=shape)
-
-
 def learn_from_rollout(cfg, update, train: TrainState, reward_scaler: RewardScaler, balance: BalanceState,
-                       rollout: Rollout, episode_robot, episode_length, episode_done, key, axis_name=None):
-    """What an iteration does after collecting a rollout, shared by the trainer and the toy env:
-    return-based reward scaling (if on), the PPO update, and the balancing update with the
-    finished episodes. Returns (train, reward_scaler, balance, key, metrics); metrics include
-    ``raw_reward`` (mean unscaled step reward).
+                       rollout: Rollout, episode_robot, episode_length, episode_done, key, max_episode_length: int,
+                       axis_name=None):
+    """What an iteration does after collecting a rollout: return-based reward scaling (if on),
+    the PPO update, and the balancing update with the finished episodes (`max_episode_length`:
+    the env's time limit). Returns (train, reward_scaler, balance, key, metrics); metrics
+    include ``raw_reward`` (mean unscaled step reward).
 
     Data parallel (`axis_name`, `update` made with the same axis): `rollout` is this shard's,
     the episode arrays are those of all envs (`gather_shards`), so the balancing update, like
@@ -722,6 +740,7 @@ def learn_from_rollout(cfg, update, train: TrainState, reward_scaler: RewardScal
     it = train.iteration
     train, metrics = update(train, rollout, update_key)
     balance = update_balance(
-        balance, episode_robot, episode_length, episode_done, it, cfg.balance, cfg.fidelity.balancing_without_lag
+        balance, episode_robot, episode_length, episode_done, it, cfg.balance, max_episode_length,
+        cfg.fidelity.balancing_without_lag,
     )
     return train, reward_scaler, balance, key, dict(metrics, raw_reward=raw_reward)

@@ -31,14 +31,20 @@ import warnings
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import mujoco  # (imported by `mmjax` already: the GL backend is fixed before this module runs)
 import numpy as np
+from PIL import Image
 
-BACKENDS = ("egl", "osmesa")
+from mmjax.errors import UserError, reports_user_errors
+from mmjax.eval import make_eval_env, policy_and_robots, robots_named, rollout_trajectory
+from mmjax.template import template_mjcf
+from unimals.show import BACKENDS, probe_backend
+
 TORSO_RGBA = "0.85 0.45 0.2 1"
 LIMB_RGBA = "0.25 0.45 0.75 1"
 
 
-class RenderError(RuntimeError):
+class RenderError(UserError):
     """No OpenGL context, or no video writer; the message says what to install."""
 
 
@@ -52,8 +58,6 @@ def render_mjcf(template, k: int, width: int = 640, height: int = 480) -> str:
     with things to look at: a checker floor (or a coloured terrain), a skybox, a light, robot
     colours, ghost geoms fully transparent (and moved to their bodies, out of the scene's
     extent), and an offscreen buffer of the frame size."""
-    from mmjax.template import template_mjcf
-
     layout = template.layout
     slots = layout.tree.slot_of[k]
     root = ET.fromstring(template_mjcf(layout, template.robots[k], slots))
@@ -97,8 +101,6 @@ def render_mjcf(template, k: int, width: int = 640, height: int = 480) -> str:
 
 
 def _renderer(model, width: int, height: int):
-    import mujoco
-
     try:
         return mujoco.Renderer(model, height=height, width=width)
     except Exception as e:  # no GL context could be made
@@ -116,8 +118,6 @@ def render_frames(template, k: int, qpos, terrain=None, *, width: int = 640, hei
     the env's terrain elevation data if given, from a camera that follows the torso: its
     look-at point moves `smoothing` of the way to the torso each frame, at a distance that
     frames the robot (default 2 x its extent, at least 1.5 m)."""
-    import mujoco
-
     qpos = np.asarray(qpos, np.float64).reshape(-1, template.mj_model.nq)
     m = mujoco.MjModel.from_xml_string(render_mjcf(template, k, width, height))
     # the near clip plane 5 cm from the camera: MuJoCo puts it at vis.map.znear x stat.extent,
@@ -176,12 +176,10 @@ def write_video(frames: np.ndarray, path: str | Path, fps: float = 50.0) -> Path
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.suffix.lower() == ".gif":
-        from PIL import Image
-
         images = [Image.fromarray(f) for f in frames]
         images[0].save(path, save_all=True, append_images=images[1:], duration=max(1, round(1000 / fps)), loop=0)
         return path
-    try:
+    try:  # optional (the video extra)
         import imageio.v2 as imageio
     except ImportError:
         raise RenderError(f"writing {path.suffix or 'video'} files needs imageio with ffmpeg: "
@@ -198,8 +196,6 @@ def write_video(frames: np.ndarray, path: str | Path, fps: float = 50.0) -> Path
 
 
 def save_png(frame: np.ndarray, path: str | Path) -> Path:
-    from PIL import Image
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     Image.fromarray(frame).save(path)
@@ -215,8 +211,6 @@ def policy_videos(policy, robots, task: str | None, steps: int, *, seed: int = 0
                   width: int = 640, height: int = 480, every: int = 1, episode_length: int | None = None):
     """Roll out `policy` on each robot (one env each, one jitted scan) and render every robot's
     episode. Returns (videos, trajectory, env); a video ends with its episode."""
-    from mmjax.eval import make_eval_env, rollout_trajectory
-
     env = make_eval_env(policy, robots, task, num_envs=len(robots), episode_length=episode_length)
     traj = rollout_trajectory(policy, env, np.arange(len(robots)), steps, seed=seed, deterministic=deterministic)
     videos = []
@@ -232,12 +226,7 @@ def _even(x: int) -> int:
     return max(16, x - x % 2)
 
 
-def _probe_backend() -> str | None:
-    from unimals.show import probe_backend
-
-    return probe_backend(BACKENDS)
-
-
+@reports_user_errors
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     p = argparse.ArgumentParser(prog="python -m mmjax.render", description=__doc__.split("\n\n")[0])
@@ -261,7 +250,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--steps and --every must be >= 1, --grid >= 0")
 
     if "MUJOCO_GL" not in os.environ:  # the backend is chosen at mujoco's import: run anew
-        backend = _probe_backend()
+        backend = probe_backend(BACKENDS)
         if backend is None:
             print(f"error: no headless OpenGL backend works here (tried MUJOCO_GL={', '.join(BACKENDS)}); "
                   "install Mesa's EGL (libegl1) or OSMesa (libosmesa6)", file=sys.stderr)
@@ -271,35 +260,20 @@ def main(argv: list[str] | None = None) -> int:
             warnings.simplefilter("ignore", RuntimeWarning)
             return subprocess.run([sys.executable, "-m", "mmjax.render", *argv], env=env).returncode
 
-    from mmjax.eval import EvalError, load_robots_for
-    from mmjax.policy import PolicyError, load_policy
-    from mmjax.template import TemplateError
-
-    try:
-        policy = load_policy(args.run, args.step)
-        robots_dir = args.robots or policy.config.train.robots or str(
-            Path(__file__).resolve().parents[1] / "unimals" / "data" / "train")
-        folder = load_robots_for(policy, robots_dir)
-        by_name = {r.name: r for r in folder}
-        missing = [n for n in args.robot if n not in by_name]
-        if missing:
-            raise EvalError(f"{robots_dir}: no robot named {', '.join(missing)}")
-        chosen = [by_name[n] for n in args.robot] or folder[:1]
-        if args.grid:
-            rest = [r for r in folder if r not in chosen]
-            chosen = (chosen + rest)[: args.grid]
-        width = _even(args.width or (320 if args.grid else 640))
-        height = _even(args.height or (240 if args.grid else 480))
-        videos, traj, env = policy_videos(policy, chosen, args.task, args.steps, seed=args.seed,
-                                          deterministic=not args.stochastic, width=width, height=height,
-                                          every=args.every)
-        frames = tile(videos) if args.grid else videos[0]
-        path = write_video(frames, args.out, fps=args.fps / args.every)
-        if args.snapshot:
-            save_png(frames[len(frames) // 2], args.snapshot)
-    except (PolicyError, EvalError, TemplateError, RenderError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    policy, robots_dir, folder = policy_and_robots(args.run, args.step, args.robots, limit=None)
+    chosen = robots_named(folder, args.robot, robots_dir) or folder[:1]
+    if args.grid:
+        rest = [r for r in folder if r not in chosen]
+        chosen = (chosen + rest)[: args.grid]
+    width = _even(args.width or (320 if args.grid else 640))
+    height = _even(args.height or (240 if args.grid else 480))
+    videos, traj, env = policy_videos(policy, chosen, args.task, args.steps, seed=args.seed,
+                                      deterministic=not args.stochastic, width=width, height=height,
+                                      every=args.every)
+    frames = tile(videos) if args.grid else videos[0]
+    path = write_video(frames, args.out, fps=args.fps / args.every)
+    if args.snapshot:
+        save_png(frames[len(frames) // 2], args.snapshot)
     returns = (traj["reward"] * traj["alive"][:-1]).sum(0)
     lengths = traj["alive"][:-1].sum(0)
     for r, ret, n in zip(chosen, returns, lengths):

@@ -34,6 +34,7 @@ from mmjax.finetune import trainable_fn
 from mmjax.model import ActorCritic, RobotStructure
 from mmjax.ppo import (
     learn_from_rollout,
+    rank_by_robot,
     BalanceState,
     PolicyFns,
     RewardScaler,
@@ -82,14 +83,9 @@ def update_episode_stats(stats: EpisodeStats, robot_ids, returns, lengths, done)
     buffer in (step, env) order: of a robot's n new episodes only the last W are written, so
     the scatter positions are distinct."""
     num_robots, window = stats.returns.shape
-    done = done.reshape(-1).astype(bool)
-    segment = jnp.where(done, robot_ids.reshape(-1), num_robots)
-    order = jnp.argsort(segment, stable=True)
-    segment = segment[order]
+    order, segment, rank, real = rank_by_robot(robot_ids, done, num_robots)
     returns = returns.reshape(-1)[order].astype(jnp.float32)
     lengths = lengths.reshape(-1)[order].astype(jnp.float32)
-    rank = jnp.arange(segment.shape[0]) - jnp.searchsorted(segment, segment, side="left")
-    real = segment < num_robots
     new = jax.ops.segment_sum(real.astype(jnp.int32), segment, num_segments=num_robots + 1)[:num_robots]
     new_of = jnp.append(new, 0)[segment]
     count_of = jnp.append(stats.count, 0)[segment]
@@ -149,7 +145,7 @@ def init_carry(cfg: Config, env, model: ActorCritic, optimizer, key, axis_name=N
     balance = init_balance_state(env.num_robots)
     env_state = env.reset(env_key, balance.probs)
     obs_stats = update_obs_stats(
-        init_obs_stats(cfg.model),
+        init_obs_stats(model.cfg),
         env_state.obs.tokens,
         env_state.obs.obs_padding_mask,
         cfg.fidelity.obs_norm_ignores_padding,
@@ -311,7 +307,7 @@ def make_iteration(cfg: Config, env, model: ActorCritic, axis_name=None, num_sha
             episodes = dict(gather_shards(episodes, axis_name, axis=1), counters=counters)
         train, scaler, balance, key, metrics = learn_from_rollout(
             cfg, update, carry.train, carry.reward_scaler, carry.balance, rollout,
-            episodes["robot"], episodes["length"], episodes["done"], carry.key, axis_name,
+            episodes["robot"], episodes["length"], episodes["done"], carry.key, env.episode_length, axis_name,
         )
         raw_reward = metrics.pop("raw_reward")
         stats = update_episode_stats(

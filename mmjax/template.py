@@ -42,7 +42,8 @@ when the floor pair would be. With a terrain, the floor plane stays in the model
 ids of the flat template are unchanged) but gets no pairs: the height field is the only ground.
 
 Equivalence with native MuJoCo on each robot's own MJCF is what makes all this trustworthy:
-``python -m mmjax.template check ROBOT_DIR`` (see ``mmjax/equivalence.py``).
+``python -m mmjax.template check ROBOT_DIR`` (see ``mmjax/equivalence.py``), which steps the
+template through the trainer's own physics (``mmjax/physics.py``).
 """
 
 from __future__ import annotations
@@ -57,7 +58,9 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 from scipy.optimize import linear_sum_assignment
+from tqdm import tqdm
 
+from mmjax.errors import UserError
 from unimals.robot import MAX_LIMBS, Robot
 
 PAIR_OFF_MARGIN = -1.0e3  # a pair whose distance can never fall below this never activates
@@ -343,7 +346,7 @@ def template_mjcf(layout: TemplateLayout, robot: Robot | None, slots: Sequence[i
 # ----------------------------------------------------------------------------- compiling
 
 
-class TemplateError(ValueError):
+class TemplateError(UserError):
     """A robot that does not compile into the template's shape."""
 
 
@@ -537,11 +540,8 @@ def build_template(
             robots, ground_z=ground_z, keep_exclusions=keep_exclusions, max_limbs=max_limbs, terrain=terrain,
             cap_self_pairs=cap_self_pairs,
         )
-    iterator = zip(robots, layout.tree.slot_of)
-    if progress:
-        from tqdm import tqdm
-
-        iterator = tqdm(iterator, total=len(robots), desc="compiling robots into the template", file=sys.stderr)
+    iterator = tqdm(zip(robots, layout.tree.slot_of), total=len(robots), desc="compiling robots into the template",
+                    file=sys.stderr, disable=not progress)
     mj_models, mx_models = [], []
     for robot, slots in iterator:
         m = compile_robot(layout, robot, slots)
@@ -612,11 +612,7 @@ def _robot_maps(layout: TemplateLayout, robots: Sequence[Robot], m: mujoco.MjMod
     return RobotMaps(native_qposadr=native_q, native_dofadr=native_v, **maps)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    from mmjax import equivalence
+if __name__ == "__main__":  # `python -m mmjax.template check|info`: the checker sits above the physics it checks
+    from mmjax.equivalence import main
 
-    return equivalence.main(argv)
-
-
-if __name__ == "__main__":
     sys.exit(main())

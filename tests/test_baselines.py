@@ -23,6 +23,7 @@ from mmjax.envs import augment
 from mmjax.envs.observations import TOKEN_DIM, TOKEN_SLICES
 from mmjax.metrics import read_csv
 from mmjax.model import (
+    ModelSpec,
     ActorCritic,
     PROPRIOCEPTIVE_FEATURES,
     RobotStructure,
@@ -31,7 +32,8 @@ from mmjax.model import (
     mlp_hidden_dims,
     parameter_counts,
 )
-from mmjax.testing import TARGET_SCALE, ToyObs, ToyVecEnv
+from mmjax.envs import Obs
+from mmjax.envs.toy import TARGET_SCALE, ToyEnv
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -43,11 +45,10 @@ def _load_sweep():
     return module
 
 
-def variant_model(name: str, **fields) -> C.ModelConfig:
-    """The model config the CLI builds for a variant of mmjax.config.VARIANTS (default preset,
-    FT heads), with fields the trainer would derive from the env."""
-    cfg = train.parse_args(["--preset", "default", *C.VARIANTS[name]]).config.model
-    return dataclasses.replace(cfg, **fields)
+def variant_model(name: str, **dims) -> ModelSpec:
+    """The network the CLI builds for a variant of mmjax.config.VARIANTS (default preset, FT
+    heads), with input sizes `dims` the trainer derives from the env."""
+    return ModelSpec.of(train.parse_args(["--preset", "default", *C.VARIANTS[name]]).config.model, **dims)
 
 
 # ------------------------------------------------------------------------------ parameter counts
@@ -104,7 +105,7 @@ def test_parameter_counts_of_the_variants(capsys):
 
 L = 6
 TREES = [(-1, 0), (-1, 0, 1, 0), (-1, 0, 0, 2, 2, 1)]  # depth-first, padded to L
-SMALL = C.ModelConfig(d_model=16, num_layers=1, num_heads=2, ffn_dim=32, max_limbs=L, num_robots=3,
+SMALL = ModelSpec(d_model=16, num_layers=1, num_heads=2, ffn_dim=32, max_limbs=L, num_robots=3,
                       ext_mix="late", ext_hidden_dims=(8,), decoder_dims=(8,), hfield_dim=5, mlp_dims=(16, 16))
 
 
@@ -125,7 +126,7 @@ def _stack(*batches):
 
 
 @functools.lru_cache(maxsize=None)
-def _model(cfg: C.ModelConfig):
+def _model(cfg: ModelSpec):
     """(params, jitted forward(tokens, mask, hfield, structure) -> (mean, value)) of one variant,
     compiled once per config and batch shape."""
     model = ActorCritic(cfg)
@@ -228,7 +229,7 @@ def test_gnn_reads_the_tree_and_not_the_token_order():
     order of the same tree: augmented observations give the augmented actions of the
     canonical ones, and the same value. Changing the tree changes its output."""
     tokens, mask, hfield, structure = _batch(jax.random.key(5))
-    obs = ToyObs(tokens=tokens, obs_padding_mask=mask, act_padding_mask=jnp.repeat(mask, 2, axis=1),
+    obs = Obs(tokens=tokens, obs_padding_mask=mask, act_padding_mask=jnp.repeat(mask, 2, axis=1),
                  hfield=hfield, robot_idx=structure.robot_idx, limb_parent=structure.limb_parent)
     order = augment.random_orders(jax.random.key(6), obs)
     assert not np.array_equal(order[2], np.arange(L))  # sample 2's tree has several orders
@@ -273,7 +274,7 @@ def test_dfs_orders_are_depth_first_and_actions_map_back_exactly():
     orders = np.asarray(jax.jit(jax.vmap(augment.random_dfs_order, (0, None, None)))(keys, parent, mask))
     # The torso's 3 children in any order, limb 1's two in either: 3! * 2! = 12 orders, all seen.
     assert len({tuple(o) for o in orders}) == 12
-    obs = ToyObs(tokens=jnp.arange(9.0)[None, :, None] * jnp.ones((300, 1, 3)), obs_padding_mask=jnp.tile(mask, (300, 1)),
+    obs = Obs(tokens=jnp.arange(9.0)[None, :, None] * jnp.ones((300, 1, 3)), obs_padding_mask=jnp.tile(mask, (300, 1)),
                  act_padding_mask=jnp.tile(jnp.repeat(mask, 2), (300, 1)), hfield=jnp.zeros((300, 0)),
                  robot_idx=jnp.zeros(300, jnp.int32), limb_parent=jnp.tile(parent, (300, 1)))
     aug = augment.permute_obs(obs, jnp.asarray(orders))
@@ -299,7 +300,7 @@ def test_augmented_env_applies_the_actions_of_the_augmented_tokens():
     """On the toy task the optimal action of a slot is a function of its own token: a policy
     acting optimally on the augmented observation gets reward 0 exactly, so every action
     reached the joint of the token it was computed from. Orders are redrawn only at resets."""
-    env = augment.DFSAugmentedEnv(ToyVecEnv(32, max_limbs=5))
+    env = augment.DFSAugmentedEnv(ToyEnv(32, max_limbs=5))
     probs = jnp.full((3,), 1 / 3)
     step = jax.jit(env.step)
     state = jax.jit(env.reset)(jax.random.key(0), probs)
@@ -335,8 +336,9 @@ def test_cli_selects_every_variant():
     assert (model.arch, model.obs, model.context_token, model.pos_embedding, model.mlp_dims) == \
         ("gnn", "ao", "onehot", "onehot", (64, 32))
     assert train.parse_args(["--env.dfs-augmentation", "True"]).config.env.dfs_augmentation
-    with pytest.raises(train.ConfigError, match="pos-embedding"):
-        train.validate(train.parse_args(["--model.pos-embedding", "rope"]).config)
+    with pytest.raises(SystemExit) as e:  # a closed choice: the parser refuses it
+        train.parse_args(["--model.pos-embedding", "rope"])
+    assert e.value.code == 2
 
 
 def tiny_args(out: Path | None = None, iterations: int = 2) -> list[str]:
@@ -346,7 +348,7 @@ def tiny_args(out: Path | None = None, iterations: int = 2) -> list[str]:
         "--total-steps", str(32 * iterations), "--ppo.epochs", "1", "--ppo.minibatch-size", "32",
         "--model.d-model", "16", "--model.num-layers", "1", "--model.ffn-dim", "32", "--model.max-limbs", "5",
         "--model.ext-mix", "late", "--model.ext-hidden-dims", "8", "--model.decoder-dims", "8",
-        "--model.hfield-dim", "4", "--balance.warmup-iters", "1", "--balance.seed-episodes", "1",
+        "--balance.warmup-iters", "1", "--balance.seed-episodes", "1",
         "--progress", "False", "--tensorboard", "False", "--checkpoint-every", "100",
     ]
 
@@ -361,8 +363,7 @@ def test_variant_trains_on_the_toy_task(tmp_path, flags):
     _, rows = read_csv(out / "metrics.csv")
     assert [r["iteration"] for r in rows] == [1, 2]
     assert all(np.isfinite(r["loss"]) and r["gradient_steps"] == 1 for r in rows)
-    saved = C.load_json(out / "config.json")
-    assert saved.model.num_robots == 3  # derived from the env
+    assert C.read_record(out)["model"]["num_robots"] == 3  # derived from the env
 
 
 def test_sweep_trains_variants_over_seeds_and_reports(tmp_path):
@@ -405,13 +406,13 @@ def test_sweep_final_return_and_bands():
 def test_real_env_observations_carry_the_robots_trees():
     """The real env's parent table (read by the GNN and the augmentation, `Obs.limb_parent`)
     is each robot's own tree in token order, padded with -1 (host side: no MJX compile; the
-    trainer's real-env rollout, which passes it on, is tests/test_train.py's smoke run)."""
+    trainer's real-env rollout, which passes it on, is tests/test_regression.py's ft run)."""
     from mmjax.envs import EnvConfig, make_env
     from mmjax.envs.observations import token_tables
     from unimals.robot import load_robot_dir
 
     robots = load_robot_dir(REPO / "tests" / "robots")
-    env = make_env(robots, EnvConfig(num_envs=2))
+    env = make_env(robots, EnvConfig(), "ft", 2)
     table = token_tables(env.template).limb_parent
     assert table.shape == (2, env.max_limbs) and table.dtype == np.int32
     for k, robot in enumerate(robots):

@@ -11,7 +11,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from mmjax.envs import TOKEN_SLICES, EnvConfig, make_env
+from mmjax import physics
+from mmjax.envs import TOKEN_SLICES, EnvConfig, EnvError, make_env
 from mmjax.envs import observations as O
 from mmjax.envs import terrain as T
 from unimals.robot import load_robot, native_mjcf
@@ -26,13 +27,13 @@ def robots():
 
 @pytest.fixture(scope="module")
 def ft(robots):
-    env = make_env(robots, EnvConfig(task="ft", num_envs=4))
+    env = make_env(robots, EnvConfig(), "ft", num_envs=4)
     return env, jax.jit(env.reset), jax.jit(env.step)
 
 
 @pytest.fixture(scope="module")
 def vt(robots):
-    env = make_env(robots, EnvConfig(task="vt", num_envs=2))
+    env = make_env(robots, EnvConfig(), "vt", num_envs=2)
     return env, jax.jit(env.reset), jax.jit(env.step)
 
 
@@ -241,7 +242,7 @@ def test_heightmap_orientation_and_physics_agree(vt):
     yaw = np.pi / 2
     quat = jnp.asarray([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)], jnp.float32)
     qpos = s.data.qpos.at[:, 3:7].set(quat)
-    d = jax.jit(env._kinematics)(s.robot_idx, terrain, s.data.replace(qpos=qpos))
+    d = jax.jit(physics.kinematics)(env.stacked, s.robot_idx, s.data.replace(qpos=qpos), terrain)
     hf = np.asarray(jax.jit(env.observe)(d, s.robot_idx, terrain).hfield[0]).reshape(47, 30)
     assert np.allclose(hf[r0, (cols >= 11) & (cols <= 18)], 0.3) and np.allclose(hf[r0, cols >= 22], 0.0)
     assert np.allclose(hf[rows >= 11, c0], 0.5)  # the step (+x) is now on the right
@@ -350,10 +351,11 @@ def test_terrain_batch_that_cannot_fit_is_refused_with_the_largest_that_does():
         T.check_terrain_memory(T.spec_for("vt"), 65536, bytes_limit=80 * 2**30)
 
 
-def test_env_steps_with_the_line_search_cap(ft):
-    assert ft[0]._stacked.opt.ls_iterations == EnvConfig().ls_iterations
-    with pytest.raises(ValueError, match="ls_iterations must be positive"):
-        EnvConfig(ls_iterations=0).validate()
+def test_env_steps_with_the_line_search_cap(ft, robots):
+    assert ft[0].stacked.opt.ls_iterations == EnvConfig().ls_iterations
+    assert EnvConfig(ls_iterations=0).problems() == ["--env.ls-iterations must be >= 1 (got 0)"]
+    with pytest.raises(EnvError, match="ls-iterations must be >= 1"):
+        make_env(ft[0].template, EnvConfig(ls_iterations=0), "ft", 4)
 
 
 def test_rollout_command_bad_arguments(tmp_path):
@@ -385,7 +387,7 @@ def test_profile_terrain_counts_the_hfield_collision_work(ft, vt):
                       | {int(a) for a, b in zip(m.pair_geom1, m.pair_geom2) if b == hf})
     assert not any(m.geom_contype[g] & m.geom_conaffinity[hf] or m.geom_contype[hf] & m.geom_conaffinity[g]
                    for g in range(m.ngeom) if g != hf)
-    rbound = np.atleast_2d(np.asarray(env._stacked._impl.geom_rbound_hfield)).max(axis=0)
+    rbound = np.atleast_2d(np.asarray(env.stacked._impl.geom_rbound_hfield)).max(axis=0)
     h = int(m.geom_dataid[hf])
     nrow, ncol = int(m.hfield_nrow[h]), int(m.hfield_ncol[h])
     xtick, ytick = 2 * m.hfield_size[h][0] / (ncol - 1), 2 * m.hfield_size[h][1] / (nrow - 1)

@@ -139,8 +139,7 @@ def test_exported_policy_loads_as_the_run(source_run, policy, tmp_path, capsys):
     # smaller than the run's checkpoint (no optimiser, no env state); a second export is refused
     size = lambda d: sum(f.stat().st_size for f in (d / "checkpoints").rglob("*") if f.is_file())  # noqa: E731
     assert size(out) < size(source_run)
-    with pytest.raises(SystemExit):
-        policy_main(["export", str(source_run), str(out)])
+    assert policy_main(["export", str(source_run), str(out)]) == 2
     assert "already holds checkpoints" in capsys.readouterr().err
     # it is no training state: --resume says so (before building anything) instead of an Orbax tree mismatch
     from mmjax import train
@@ -194,12 +193,12 @@ def _source_params(source_run):
 def test_finetune_starts_from_the_source_weights(source_run, tmp_path):
     from mmjax.model import ActorCritic
     from mmjax.rollout import make_iteration
+    from mmjax.run import build_run
 
     cfg = train.parse_args(toy_args(tmp_path / "ft") + ["--init-from", str(source_run)]).config
     assert cfg.model.d_model == 16 and cfg.finetune.init_from == str(source_run)
-    env, cfg, _ = train.build_env(cfg)
-    model = ActorCritic(cfg.model)
-    optimizer, _, init, _ = make_iteration(cfg, env, model)
+    run = build_run(cfg)
+    optimizer, _, init, _ = make_iteration(cfg, run.env, ActorCritic(run.model))
     carry = jax.jit(init)(jax.random.key(123))
     carry, report = init_from_checkpoint(cfg, carry, optimizer)
     assert not report.fresh and not report.mismatched and report.obs_stats == "loaded"
@@ -215,7 +214,7 @@ def test_finetune_starts_from_the_source_weights(source_run, tmp_path):
 def test_finetune_freezes_and_adds_a_heightmap_encoder(source_run, tmp_path, capsys):
     out = tmp_path / "frozen"
     args = toy_args(out) + ["--init-from", str(source_run), "--finetune.trainable", "decoder",
-                            "--model.ext-mix", "late", "--model.hfield-dim", "6", "--model.ext-hidden-dims", "8"]
+                            "--model.ext-mix", "late", "--model.ext-hidden-dims", "8"]
     assert train.main(args) == 0
     report = json.loads((out / "finetune.json").read_text())
     assert "params/actor/hfield_encoder_0/kernel" in report["fresh"]
@@ -267,7 +266,7 @@ import sys, numpy as np
 from mmjax.render import RenderError, render_frames, write_video
 from mmjax.envs import EnvConfig, template_for
 from unimals.robot import load_robot
-t = template_for([load_robot(sys.argv[1])], EnvConfig(task="ft"))
+t = template_for([load_robot(sys.argv[1])], EnvConfig(), "ft")
 q = np.stack([t.mj_model.qpos0, t.mj_model.qpos0])
 try:
     frames = render_frames(t, 0, q, width=160, height=120)
@@ -320,9 +319,9 @@ def walk(t, k):  # robot k at rest, its torso carried 2 m along x and 1 m along 
     return render_frames(t, k, q, width=W, height=H)
 
 try:
-    both = template_for(robots, EnvConfig(task="ft"))  # the smaller robot gets ghost slots
+    both = template_for(robots, EnvConfig(), "ft")  # the smaller robot gets ghost slots
     grid = tile([walk(both, k) for k in range(2)])
-    alone = [walk(template_for([r], EnvConfig(task="ft")), 0)[-1] for r in robots]
+    alone = [walk(template_for([r], EnvConfig(), "ft"), 0)[-1] for r in robots]
 except RenderError as e:
     print(e)
     sys.exit(3)

@@ -8,7 +8,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mmjax import testing as toy
 from mmjax.config import (
     BalanceConfig,
     Config,
@@ -16,10 +15,15 @@ from mmjax.config import (
     ModelConfig,
     PPOConfig,
     PRESETS,
+    TrainConfig,
     model_for_task,
 )
+from mmjax.envs.toy import FALL_STEPS, ToyEnv
+from mmjax.rollout import make_iteration
+from mmjax.run import build_run
 from mmjax.model import (
     ActorCritic,
+    ModelSpec,
     apply_model,
     attention_weights,
     init_params,
@@ -37,6 +41,7 @@ from mmjax.ppo import (
     init_running_stats,
     init_train_state,
     learning_rate_schedule,
+    normalize,
     make_optimizer,
     make_policy_fns,
     make_update_fn,
@@ -50,7 +55,7 @@ from mmjax.ppo import (
     value_loss,
 )
 
-SMALL = ModelConfig(d_model=32, num_layers=2, num_heads=2, ffn_dim=64, max_limbs=6)
+SMALL = ModelSpec(d_model=32, num_layers=2, num_heads=2, ffn_dim=64, max_limbs=6)
 
 # ------------------------------------------------------------------------------ GAE
 
@@ -117,7 +122,7 @@ def test_running_stats_match_numpy():
 
 @pytest.mark.parametrize("ignore_padding", [True, False])
 def test_obs_stats_padding(ignore_padding):
-    cfg = ModelConfig(max_limbs=4, token_dim=3)
+    cfg = ModelSpec(max_limbs=4, token_dim=3)
     rng = np.random.default_rng(1)
     stats = init_obs_stats(cfg)
     all_tokens, all_masks = [], []
@@ -196,15 +201,15 @@ def test_episode_length_ema_equals_per_episode_processing():
 
 
 def test_balance_weights_formula_and_warmup():
-    cfg = BalanceConfig(warmup_iters=30, max_episode_length=1000)
+    cfg = BalanceConfig(warmup_iters=30)
     ema = jnp.asarray([100.0, 50.0, -1.0])  # robot 2 has no estimate yet: gets the max weight
-    np.testing.assert_allclose(balance_weights(ema, 30, cfg), [10 / 50, 20 / 50, 20 / 50], rtol=1e-6)
-    np.testing.assert_allclose(balance_weights(ema, 29, cfg), [1 / 3] * 3, rtol=1e-6)
-    np.testing.assert_allclose(balance_weights(-jnp.ones(3), 100, cfg), [1 / 3] * 3, rtol=1e-6)
+    np.testing.assert_allclose(balance_weights(ema, 30, cfg, 1000), [10 / 50, 20 / 50, 20 / 50], rtol=1e-6)
+    np.testing.assert_allclose(balance_weights(ema, 29, cfg, 1000), [1 / 3] * 3, rtol=1e-6)
+    np.testing.assert_allclose(balance_weights(-jnp.ones(3), 100, cfg, 1000), [1 / 3] * 3, rtol=1e-6)
     off = dataclasses.replace(cfg, enabled=False)
-    np.testing.assert_allclose(balance_weights(ema, 100, off), [1 / 3] * 3, rtol=1e-6)
+    np.testing.assert_allclose(balance_weights(ema, 100, off, 1000), [1 / 3] * 3, rtol=1e-6)
     beta = dataclasses.replace(cfg, prob_alpha=2.0)
-    np.testing.assert_allclose(balance_weights(ema[:2], 30, beta), [100 / 500, 400 / 500], rtol=1e-6)
+    np.testing.assert_allclose(balance_weights(ema[:2], 30, beta, 1000), [100 / 500, 400 / 500], rtol=1e-6)
 
 
 @pytest.mark.parametrize("without_lag", [True, False])
@@ -217,9 +222,9 @@ def test_balance_lag(without_lag):
         # Fresh state each time so E_k equals this iteration's length exactly (seed_episodes=1).
         state = update_balance(
             state.replace(episode_count=jnp.zeros(2, jnp.int32), seed_sum=jnp.zeros(2)),
-            robots, lengths, done, it, cfg, without_lag,
+            robots, lengths, done, it, cfg, 1000, without_lag,
         )
-        written.append(np.asarray(balance_weights(jnp.asarray([l0, l1], jnp.float32), it, cfg)))
+        written.append(np.asarray(balance_weights(jnp.asarray([l0, l1], jnp.float32), it, cfg, 1000)))
         used.append(state.probs)  # in use during iteration it + 1
     if without_lag:
         for k in range(1, 4):
@@ -300,7 +305,7 @@ def test_parameter_counts_equal_reference():
         "obstacle": (1_768_706, 1_768_641),
     }
     for task, (actor, critic) in expected.items():
-        counts = parameter_counts(model_for_task(ModelConfig(), task))
+        counts = parameter_counts(model_for_task(ModelSpec(), task))
         assert (counts["actor"], counts["critic"]) == (actor, critic), task
         assert counts["log_std"] == 0  # fixed std: not a parameter
 
@@ -391,41 +396,93 @@ def test_update_reference_mode_and_kl_early_stop():
 # ------------------------------------------------------------------------------ learning
 
 
-@pytest.mark.parametrize("matmul_dtype", ["float32", "bfloat16"])
-def test_ppo_learns_token_reach(matmul_dtype):
-    """PPO learns the toy task; with bf16 matmul operands (the GPU speed option) as well, to the
-    same bar: the stability check of that option."""
-    num_iters = 20
-    cfg = Config(
+def _toy_config(matmul_dtype="float32", gamma=0.99, num_iters=20) -> Config:
+    return Config(
         model=ModelConfig(d_model=32, num_layers=1, num_heads=2, ffn_dim=64, max_limbs=5, action_std=0.5,
                           matmul_dtype=matmul_dtype),
         ppo=PPOConfig(num_envs=64, rollout_steps=16, total_env_steps=64 * 16 * num_iters, epochs=4,
-                      minibatch_size=256, learning_rate=1e-3),
-        balance=BalanceConfig(warmup_iters=3, max_episode_length=8, seed_episodes=2),
+                      minibatch_size=256, learning_rate=1e-3, gamma=gamma),
+        balance=BalanceConfig(warmup_iters=3, seed_episodes=2),
+        train=TrainConfig(task="toy"),
     )
-    env = toy.ToyEnv(toy.make_toy_robots(max_limbs=5), max_episode_length=8)
-    model = ActorCritic(cfg.model)
-    optimizer, policy, iteration = toy.make_toy_iteration(cfg, env, model)
-    carry = toy.init_toy_carry(cfg, env, model, optimizer, jax.random.key(0))
-    eval_key = jax.random.key(7)
-    error_before = float(toy.mean_action_error(env, policy, carry, cfg, eval_key))
+
+
+def _train_toy(cfg: Config):
+    """The trainer's own iteration (`mmjax.rollout.make_iteration`, jitted) on the toy env of
+    `build_run`: (env, policy functions, carry before, carry after, every iteration's metrics)."""
+    run = build_run(cfg)
+    optimizer, policy, init, iteration = make_iteration(cfg, run.env, ActorCritic(run.model))
+    carry = first = jax.jit(init)(jax.random.key(0))
     iteration = jax.jit(iteration)
-    rewards = []
-    for i in range(num_iters):
+    history = []
+    for _ in range(cfg.ppo.num_iterations):
         carry, metrics = iteration(carry)
-        rewards.append(float(metrics["mean_reward"]))
-        if i == 0:
-            np.testing.assert_allclose(metrics["learning_rate"], 0.1 * 1e-3, rtol=1e-5)
-            # Stored dropout keys: the update's first pass is the act-time network.
-            assert abs(float(metrics["first_step_approx_kl"])) < 1e-5
-            assert int(metrics["gradient_steps"]) == cfg.ppo.epochs * cfg.ppo.num_minibatches
-    error_after = float(toy.mean_action_error(env, policy, carry, cfg, eval_key))
-    # Target variance 1.5^2/3 = 0.75; optimum per-step reward = -std^2 = -0.25, start ~ -1.0.
-    assert error_before > 0.5
-    assert error_after < 0.15, (error_before, error_after)
+        history.append(jax.device_get(metrics))
+    return run.env, policy, first, carry, history
+
+
+def _fresh_obs(env, robot_idx, seed):
+    """Observations of new episodes, env i on robot robot_idx[i]."""
+    return env.reset(jax.random.key(seed), jnp.ones(env.num_robots) / env.num_robots, robot_idx=robot_idx).obs
+
+
+@pytest.mark.parametrize("matmul_dtype", ["float32", "bfloat16"])
+def test_ppo_learns_token_reach(matmul_dtype):
+    """The trainer's iteration learns the toy task: the deterministic action error on fresh
+    observations falls from the untrained ~1 to near the optimum (0: every slot at its target);
+    with bf16 matmul operands (the GPU speed option) as well, to the same bar."""
+    cfg = _toy_config(matmul_dtype)
+    env, policy, first, carry, history = _train_toy(cfg)
+    obs = _fresh_obs(env, jnp.arange(env.num_envs) % env.num_robots, seed=7)
+
+    def action_error(c):
+        tokens = normalize(c.obs_stats, obs.tokens, cfg.ppo.obs_clip, cfg.ppo.norm_eps)
+        mean = policy.mean_action(c.train.params, tokens, obs.obs_padding_mask, None)
+        return float(env.action_error(obs, mean).mean())
+
+    m0 = history[0]
+    np.testing.assert_allclose(m0["learning_rate"], 0.1 * 1e-3, rtol=1e-5)
+    # Stored dropout keys: the update's first pass is the act-time network.
+    assert abs(float(m0["first_step_approx_kl"])) < 1e-5
+    assert int(m0["gradient_steps"]) == cfg.ppo.epochs * cfg.ppo.num_minibatches
+    # Targets 1.5 f, f ~ U(-1, 1): variance 0.75 at the start; the optimum per-step reward is
+    # -std^2 = -0.25 (the sampling noise of action_std 0.5).
+    before, after = action_error(first), action_error(carry)
+    assert before > 0.5
+    assert after < 0.15, (before, after)
+    rewards = [float(m["step_reward_mean"]) for m in history]
     assert np.mean(rewards[-5:]) > -0.5, rewards
     # Balancing: robot 0's 5-step episodes vs 8-step time limits -> P = (1.6, 1, 1) / 3.6.
-    np.testing.assert_allclose(metrics["robot_probs"], [1.6 / 3.6, 1 / 3.6, 1 / 3.6], rtol=1e-5)
+    np.testing.assert_allclose(history[-1]["robot_probs"], [1.6 / 3.6, 1 / 3.6, 1 / 3.6], rtol=1e-5)
+
+
+def test_critic_bootstraps_at_time_limits():
+    """A time limit is not a failure: an episode cut by it would have gone on, so the value of
+    its last step is that of a state the task continues from. In the toy task the observation
+    does not show the step count, so the critic learns one value per robot: with gamma = 0.9
+    and a stationary reward r per step, robots 1 and 2 (never terminate, cut every 8 steps)
+    have V = r / (1 - gamma) = 10 r when the truncated step bootstraps from the value of its
+    final observation, but only the mean 8-step truncated return 3.6 r when it bootstraps from 0
+    (as at a termination). Robot 0 terminates at step 5: V = the mean 5-step return 2.6 r
+    either way. So V(robots 1, 2) / V(robot 0) is 3.8 with the bootstrap and 1.4 without; the
+    trainer's iteration must learn the first (within 15 %). The actor is frozen (fine-tuning's
+    freeze), so r is the untrained policy's and does not move; reward scaling rescales r
+    alike for all robots, which the ratio does not see."""
+    gamma, steps_cut = 0.9, 8
+    with_bootstrap = (1 / (1 - gamma)) / np.mean([(1 - gamma ** n) / (1 - gamma) for n in range(1, FALL_STEPS[0] + 1)])
+    assert steps_cut == ToyEnv(1).episode_length and FALL_STEPS == (5, 0, 0)
+    cfg = _toy_config(gamma=gamma, num_iters=30)
+    cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, clip_value=False),
+                              finetune=dataclasses.replace(cfg.finetune, trainable=("critic",)))
+    env, policy, _, carry, _ = _train_toy(cfg)
+    robot_idx = jnp.arange(env.num_envs) % env.num_robots
+    obs = _fresh_obs(env, robot_idx, seed=8)
+    tokens = normalize(carry.obs_stats, obs.tokens, cfg.ppo.obs_clip, cfg.ppo.norm_eps)
+    values = np.asarray(policy.value(carry.train.params, tokens, obs.obs_padding_mask, None, jax.random.key(9)))
+    per_robot = [values[np.asarray(robot_idx) == k].mean() for k in range(env.num_robots)]
+    assert per_robot[0] < 0 and per_robot[1] < 0 and per_robot[2] < 0, per_robot  # rewards are negative
+    ratio = np.mean(per_robot[1:]) / per_robot[0]
+    assert abs(ratio / with_bootstrap - 1) < 0.15, (ratio, with_bootstrap, per_robot)
 
 
 def test_bench_model_flop_count_matches_the_hand_count():

@@ -25,7 +25,8 @@ import jax, jax.numpy as jnp, numpy as np, optax
 from jax.sharding import PartitionSpec as P
 from mmjax import config as C, parallel, train
 from mmjax.metrics import read_csv
-from mmjax.model import ActorCritic
+from mmjax.model import ActorCritic, ModelSpec
+from mmjax.run import build_run
 from mmjax.parallel import AXIS
 from mmjax import ppo
 from mmjax.rollout import init_episode_stats, update_episode_stats
@@ -77,17 +78,17 @@ res["reward_scaler_diff"] = close((one_s.returns, one_s.stats, one_r), (ret, st,
 lap('statistics')
 # 2. Balancing and episode windows from the gathered episodes = from the concatenated ones.
 K = 3
-bcfg = C.BalanceConfig(seed_episodes=2, warmup_iters=0, max_episode_length=8)
+bcfg = C.BalanceConfig(seed_episodes=2, warmup_iters=0)
 robot = rng.integers(0, K, (T, N)).astype(np.int32)
 length = rng.integers(1, 9, (T, N)).astype(np.int32)
 ep_ret = rng.normal(size=(T, N)).astype(np.float32)
 done = rng.random((T, N)) < 0.5
 bal0, eps0 = ppo.init_balance_state(K), init_episode_stats(K, 3)
-one_b = ppo.update_balance(bal0, robot, length, done, 0, bcfg)
+one_b = ppo.update_balance(bal0, robot, length, done, 0, bcfg, 8)
 one_e = update_episode_stats(eps0, robot, ep_ret, length, done)
 def sharded_balance(robot, length, ep_ret, done):
     robot, length, ep_ret, done = ppo.gather_shards((robot, length, ep_ret, done), AXIS, axis=1)
-    return ppo.update_balance(bal0, robot, length, done, 0, bcfg), update_episode_stats(eps0, robot, ep_ret, length, done)
+    return ppo.update_balance(bal0, robot, length, done, 0, bcfg, 8), update_episode_stats(eps0, robot, ep_ret, length, done)
 spec = P(None, AXIS)
 many_b, many_e = jax.jit(shard_map(sharded_balance, (spec,) * 4, P()))(robot, length, ep_ret, done)
 res["balance_diff"] = close(one_b, many_b)
@@ -98,7 +99,7 @@ lap('balancing')
 # 3. One PPO update with the whole batch as the minibatch (so the permutation only reorders):
 #    4 devices = 1 device on the concatenated rollout. Plain SGD, so a gradient summed instead
 #    of averaged over devices would show; parameters identical on every device afterwards.
-mcfg = C.ModelConfig(d_model=8, num_layers=1, num_heads=1, ffn_dim=16, max_limbs=L, token_dim=F, ext_mix="none",
+mcfg = ModelSpec(d_model=8, num_layers=1, num_heads=1, ffn_dim=16, max_limbs=L, token_dim=F, ext_mix="none",
                      embed_dropout=0.0)
 pcfg = C.PPOConfig(num_envs=N, rollout_steps=T, minibatch_size=T * N, epochs=2, total_env_steps=T * N * 4,
                    warmup_iters=0, kl_early_stop=None, learning_rate=0.05, min_learning_rate=0.05)
@@ -154,8 +155,9 @@ res["summary_devices"] = summary["devices"]
 res["saved_devices"] = json.loads((run_dir / "config.json").read_text())["train"]["devices"]
 _, rows = read_csv(run_dir / "metrics.csv")
 lap('trainer, 2 sessions')
-env, cfg, _ = train.build_env(toy(out / "emu", iterations), D)
-_, _, init, iteration = parallel.make_parallel_iteration(cfg, env, ActorCritic(cfg.model), D, mesh=None)
+run = build_run(toy(out / "emu", iterations))  # --devices 0: all 4, so one device's N / 4 envs
+_, _, init, iteration = parallel.make_parallel_iteration(run.cfg, run.env, ActorCritic(run.model), D, mesh=None)
+cfg = run.cfg
 carry = jax.jit(init)(jax.random.key(cfg.seed))
 step = jax.jit(iteration)
 emulated = []

@@ -4,6 +4,7 @@ tests/test_regression.py."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -30,7 +31,7 @@ def tiny(out: Path, iterations: int = 6, **train_fields) -> C.Config:
     input, so the terrain tasks' model path runs too."""
     ppo = C.PPOConfig(num_envs=8, rollout_steps=8, total_env_steps=64 * iterations, epochs=2, minibatch_size=32)
     model = C.ModelConfig(d_model=16, num_layers=1, num_heads=2, ffn_dim=32, max_limbs=5, ext_mix="late",
-                          ext_hidden_dims=(8,), decoder_dims=(8,), hfield_dim=6)
+                          ext_hidden_dims=(8,), decoder_dims=(8,))
     return C.Config(
         model=model,
         ppo=ppo,
@@ -104,7 +105,6 @@ def test_help_lists_the_options(capsys):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--task", "swim"], "--task 'swim'"),
         (["--ppo.minibatch-size", "100000"], "--ppo.minibatch-size 100000 is larger than"),
         (["--envs", "0"], "--envs/--ppo.num-envs must be >= 1"),
         (["--total-steps", "10"], "--total-steps 10 is less than one iteration"),
@@ -112,8 +112,7 @@ def test_help_lists_the_options(capsys):
         (["--robots", "/no/such/folder"], "no such folder"),
         (["--preset", "huge"], "--preset 'huge'"),
         (["--resume", "/no/such/run"], "no config.json"),
-        (["--env.task", "vt"], "--env.task is set from --task"),
-        (["--env.frame-skip", "0"], "env: num_envs, frame_skip and episode_length must be positive"),
+        (["--env.frame-skip", "0"], "--env.frame-skip must be >= 1 (got 0)"),
     ],
 )
 def test_bad_config_value_gives_clear_error(args, message, capsys):
@@ -122,11 +121,42 @@ def test_bad_config_value_gives_clear_error(args, message, capsys):
     assert err.startswith("error: ") and message in err, err
 
 
-def test_unparsable_value_is_refused_by_the_parser(capsys):
+TORSO_ONLY = """<mujoco><worldbody><body name="torso/0" pos="0 0 0.5"><joint name="root" type="free"/>
+<geom name="torso/0" type="sphere" size="0.1"/></body></worldbody></mujoco>"""
+
+
+@pytest.mark.parametrize("case, message", [
+    ("malformed", "biped.xml: unparsable XML"),
+    ("empty metadata", "biped.json: metadata lacks num_limbs, dof"),
+    ("torso only", "biped.xml: no limbs"),
+])
+def test_robots_that_cannot_be_trained_are_refused_in_one_line(case, message, tmp_path, capsys):
+    """A robot folder the trainer cannot use ends the command with one line naming the file and
+    the problem, before anything is compiled: a file that is not XML, metadata without the
+    robot's counts (it used to be accepted), a torso without limbs (nothing to actuate)."""
+    folder = tmp_path / "robots"
+    for sub in ("xml", "metadata"):
+        (folder / sub).mkdir(parents=True)
+    xml, meta = REPO / "tests" / "robots" / "xml" / "biped.xml", REPO / "tests" / "robots" / "metadata" / "biped.json"
+    (folder / "xml" / "biped.xml").write_text(
+        {"malformed": xml.read_text()[:-40], "torso only": TORSO_ONLY}.get(case, xml.read_text()))
+    (folder / "metadata" / "biped.json").write_text("{}" if case == "empty metadata" else meta.read_text())
+    assert train.main(["--robots", str(folder), "--out", str(tmp_path / "run"), "--progress", "False"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and message in err and err.count("\n") == 1, err
+    assert not (tmp_path / "run" / "config.json").exists()
+
+
+@pytest.mark.parametrize("args, flag", [(["--envs", "many"], "--envs"), (["--task", "swim"], "--task"),
+                                        (["--model.matmul-dtype", "float16"], "--model.matmul-dtype"),
+                                        (["--env.task", "vt"], "--env.task")])
+def test_unparsable_value_is_refused_by_the_parser(args, flag, capsys):
+    """Types and closed choices (Literal fields) are the CLI library's to check; derived values
+    (the env's task and number of envs) are not flags at all."""
     with pytest.raises(SystemExit) as e:
-        train.parse_args(["--envs", "many"])
+        train.parse_args(args)
     assert e.value.code == 2
-    assert "--envs" in capsys.readouterr().err
+    assert flag in capsys.readouterr().err
 
 
 # ------------------------------------------------------------------------------ logging pieces
@@ -181,7 +211,9 @@ def test_output_layout_and_resume_equals_uninterrupted(tmp_path):
     train.run(tiny(full, n + m))
     assert (full / "config.json").is_file() and (full / "curve.png").stat().st_size > 0
     saved = C.load_json(full / "config.json")
-    assert saved.train.task == "toy" and saved.model.hfield_dim == 6
+    record = C.read_record(full)
+    assert saved.train.task == "toy" and record["model"] == {"token_dim": 52, "hfield_dim": 6, "num_robots": 3}
+    assert record["robots"] == ["toy0", "toy1", "toy2"] and record["envs_per_device"] == 8
     assert list((full / "tb").glob("events.out.tfevents.*"))
     assert json.loads((full / "summary.json").read_text())[-1]["finished"]
     ckpt = Checkpointer(full / "checkpoints")
@@ -268,9 +300,26 @@ def test_resume_refuses_changed_run_fields_and_out_reuse(tmp_path, capsys):
     assert "already holds a run" in capsys.readouterr().err
 
 
-def test_runs_saved_before_a_field_resume_with_what_they_used():
+def test_runs_saved_before_a_field_resume_with_what_they_used(tmp_path):
+    """A config.json of an older version: fields added later take the values the run used (one
+    device, MuJoCo's 50 line-search iterations), and the values that are derived now (the env's
+    task and number of envs, the balancing scale, the network's input widths) are read as the
+    run's record, not as settings."""
     cfg = C.Config()
-    old = train.saved_before_fields(cfg, {"train": {}, "env": {}})
-    assert old.env.ls_iterations == 50 and old.train.devices == 1  # MuJoCo's line search, one device
-    saved = {"train": {"devices": cfg.train.devices}, "env": {"ls_iterations": cfg.env.ls_iterations}}
-    assert train.saved_before_fields(cfg, saved) == cfg
+    old = C.to_dict(cfg)
+    del old["train"]["devices"], old["env"]["ls_iterations"]
+    old["env"].update(task="ft", num_envs=cfg.ppo.num_envs)
+    old["balance"]["max_episode_length"] = 1000
+    old["model"].update(token_dim=52, hfield_dim=0, num_robots=4)
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps(old))
+    loaded = C.load_json(path)
+    assert loaded.env.ls_iterations == 50 and loaded.train.devices == 1
+    assert loaded == dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, ls_iterations=50),
+                                         train=dataclasses.replace(cfg.train, devices=1))
+    assert C.read_record(tmp_path) == {"model": {"token_dim": 52, "hfield_dim": 0, "num_robots": 4}}
+    C.save_json(cfg, path)  # a current one: as saved
+    assert C.load_json(path) == cfg and C.read_record(tmp_path) == {}
+    path.write_text("{\"model\": {\"pos_embedding\": \"rope\"}}")
+    with pytest.raises(C.ConfigFileError, match="config.json: not a readable mmjax config .*pos_embedding"):
+        C.load_json(path)

@@ -17,6 +17,7 @@ import pytest
 from unimals import design_space as ds
 from unimals import generator as G
 from unimals import mutations as M
+from unimals import state as S
 from unimals import variants as V
 from unimals import writer as W
 from unimals.generate import generate_one
@@ -28,7 +29,7 @@ BENCH = ROOT / ".." / "shared" / "unimals_100" / "train"
 
 def _robots(n: int, seed: int = 7, target: int | None = None):
     rng = np.random.default_rng(seed)
-    return [G.random_robot(rng, target)[0] for _ in range(n)]
+    return [M.random_robot(rng, target)[0] for _ in range(n)]
 
 
 def _assert_valid_file(xml_path: Path):
@@ -227,7 +228,7 @@ def test_generated_robots_valid(tmp_path):
 
 def test_grow_limb_rules():
     rng = np.random.default_rng(5)
-    s = G.new_robot(rng)
+    s = S.new_robot(rng)
     for _ in range(30):
         before = s.num_limbs
         added = G.grow_limb(s, rng)
@@ -249,10 +250,10 @@ def test_grow_limb_rules():
         for k in g:
             limb = s.limbs[k]
             if "/mid/" in limb.site:  # same-direction rule at mid sites
-                p = s.limbs[G.limb_index(limb.parent)]
+                p = s.limbs[S.limb_index(limb.parent)]
                 assert not (p.phi == 180 and limb.phi == 180)
                 assert not (p.theta == limb.theta and p.phi == limb.phi)
-    assert s.torso_z == G.head_height(s)
+    assert s.torso_z == S.head_height(s)
 
 
 # ---------------------------------------------------------------------------------- mutations
@@ -280,7 +281,7 @@ def test_mutation_keeps_validity(op):
 
 def test_random_mutation_chain_and_choice_rule():
     rng = np.random.default_rng(0)
-    s = G.new_robot(rng)
+    s = S.new_robot(rng)
     assert M.available_operators(s) == ["grow_limb"]
     seen = set()
     for _ in range(60):
@@ -301,14 +302,14 @@ def test_limb_params_moves_children_and_tip_marker():
     for h in (0.2, 0.3, 0.4):
         for j in g:
             s.limbs[j].h = h
-        geo = G.limb_geom(s, s.limbs[k])
+        geo = S.limb_geom(s, s.limbs[k])
         assert geo.tip == ds.sph_sym(2 * 0.05 + h, s.limbs[k].theta, s.limbs[k].phi)
         for c in s.child_list(f"limb/{k}"):
             child = s.limbs[c]
             site = geo.mid if "/mid/" in child.site else geo.end
             expect = tuple(round(site[i] + ds.sph_sym(0.05, child.theta, child.phi)[i], 2)
                            for i in range(3))
-            assert G.limb_geom(s, child).pos == expect
+            assert S.limb_geom(s, child).pos == expect
 
 
 # ----------------------------------------------------------------------------------- writer
@@ -319,8 +320,8 @@ def test_writer_refuses_invalid_robots(tmp_path):
     assert s.num_limbs == 10
     too_many = s.copy()
     k = too_many.limb_idx
-    too_many.limbs[k] = G.Limb(k, "torso/0", "torso/0", 0.2, 0, 180, "x",
-                               [G.Hinge("x", (-30, 0), 150)], G.GROWTH)
+    too_many.limbs[k] = S.Limb(k, "torso/0", "torso/0", 0.2, 0, 180, "x",
+                               [S.Hinge("x", (-30, 0), 150)], S.GROWTH)
     too_many.children["torso/0"].append(k)
     too_many.limb_list.append([k])
     with pytest.raises(W.DesignSpaceError, match="11 limbs, more than the maximum of 10"):
@@ -329,7 +330,7 @@ def test_writer_refuses_invalid_robots(tmp_path):
 
     bad_axis = s.copy()
     limb = next(iter(bad_axis.limbs.values()))
-    limb.joint_axis, limb.hinges = "z", [G.Hinge("z", (-30, 0), 150)]
+    limb.joint_axis, limb.hinges = "z", [S.Hinge("z", (-30, 0), 150)]
     with pytest.raises(W.DesignSpaceError, match="only hinges"):
         W.save_robot(bad_axis, tmp_path, "bad")
 
@@ -399,7 +400,7 @@ def test_variant_ranges(tmp_path):
                     if kind == "limb_shape":
                         assert 0.03 <= limbs[0].radius <= 0.05
                         assert 0.15 <= limbs[0].h <= 0.45
-                        assert v.torso_z == G.head_height(v)
+                        assert v.torso_z == S.head_height(v)
                 if kind == "density":
                     assert 0.8 * s.torso_density - 0.1 <= v.torso_density <= 1.2 * s.torso_density + 0.1
     # written variants compile, stay symmetric and load

@@ -35,9 +35,11 @@ import time
 
 import mujoco
 import numpy as np
+from tqdm import tqdm
 
 from unimals.design_space import BENCHMARK_BIASED, BENCHMARK_LIMB_HISTOGRAM, DEFAULT, DesignSpace
-from unimals.generator import RobotState, random_robot
+from unimals.mutations import random_robot
+from unimals.state import RobotState
 from unimals.writer import robot_xml, save_robot
 
 GENERATOR_VERSION = 1
@@ -144,10 +146,14 @@ def generate_one(
             }
             return state, recipe
         rejected[why] = rejected.get(why, 0) + 1
-    raise RuntimeError(
+    raise GenerationError(
         f"no trainable robot for seed {seed} index {index} after {max_tries} tries "
         f"(rejections: {rejected}); relax --min-mass/--max-mass or the limb range"
     )
+
+
+class GenerationError(RuntimeError):
+    """No robot within the asked limits was found; the message says which limits to relax."""
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -171,17 +177,20 @@ def main(argv: list[str] | None = None) -> int:
     if not (1 <= args.min_limbs <= args.max_limbs <= DEFAULT.max_limbs):
         ap.error(f"need 1 <= --min-limbs <= --max-limbs <= {DEFAULT.max_limbs}")
 
-    from tqdm import tqdm
-
     space = BENCHMARK_BIASED if args.bias == "benchmark" else DEFAULT
     t0 = time.time()
     limbs, dofs = [], []
     for i in tqdm(range(args.start, args.start + args.n), disable=args.quiet, desc="robots"):
-        state, recipe = generate_one(
-            args.seed, i, min_limbs=args.min_limbs, max_limbs=args.max_limbs,
-            min_mass=args.min_mass, max_mass=args.max_mass, min_dof=args.min_dof,
-            max_dof=args.max_dof, max_height=args.max_height, check_standing=not args.no_standing_check, space=space,
-        )
+        try:
+            state, recipe = generate_one(
+                args.seed, i, min_limbs=args.min_limbs, max_limbs=args.max_limbs,
+                min_mass=args.min_mass, max_mass=args.max_mass, min_dof=args.min_dof,
+                max_dof=args.max_dof, max_height=args.max_height, check_standing=not args.no_standing_check,
+                space=space,
+            )
+        except GenerationError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
         recipe["bias"] = args.bias
         save_robot(state, args.out, f"gen-{args.seed}-{i}", extra={"recipe": recipe})
         limbs.append(state.num_limbs)

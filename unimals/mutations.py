@@ -28,14 +28,9 @@ from __future__ import annotations
 import numpy as np
 
 from unimals.design_space import DEFAULT, DesignSpace
-from unimals.generator import (
-    RobotState,
-    _pick,
-    check_validity,
-    draw_hinges,
-    grow_limb,
-    update_head_height,
-)
+from unimals.generator import grow_limb
+from unimals.state import RobotState, _pick, draw_hinges, new_robot, update_head_height
+from unimals.writer import check_validity
 
 OPERATORS = ("grow_limb", "joint_angle", "limb_params", "dof", "density", "gear", "delete_limb")
 
@@ -178,3 +173,26 @@ def random_mutation(state: RobotState, rng: np.random.Generator, space: DesignSp
     op = ops[int(rng.integers(len(ops)))]
     mutate(state, op, rng, space)
     return op
+
+
+def random_robot(
+    rng: np.random.Generator,
+    target_limbs: int | None = None,
+    space: DesignSpace = DEFAULT,
+    max_ops: int = 2000,
+) -> tuple[RobotState, list[str]]:
+    """§6.2 procedure for one robot: bare torso, one ``grow_limb``, then random mutations
+    (:func:`random_mutation`) until ``num_limbs >= target_limbs`` (default:
+    drawn from the design space's initial target range). Returns the state and the list of
+    operators applied (the recipe)."""
+    if target_limbs is None:
+        target_limbs = _pick(rng, space.num_limbs_values)
+    target_limbs = min(int(target_limbs), space.max_limbs)
+    state = new_robot(rng, space)
+    ops = ["grow_limb"]
+    grow_limb(state, rng, space)
+    while state.num_limbs < target_limbs:
+        if len(ops) >= max_ops:
+            raise RuntimeError(f"no robot with {target_limbs} limbs after {max_ops} operations")
+        ops.append(random_mutation(state, rng, space))
+    return state, ops

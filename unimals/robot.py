@@ -20,9 +20,11 @@ from pathlib import Path
 from typing import Iterable
 
 import mujoco
-import numpy as np
 
 MAX_LIMBS = 12  # tokens, torso included (MetaMorph's value for the unimals_100 train split)
+METADATA_KEYS = ("num_limbs", "dof")  # what a robot's metadata/NAME.json must hold (checked against the XML)
+# The robots shipped with the package (made by its generator): the trainer's default folder.
+BUNDLED_TRAIN = Path(__file__).resolve().parent / "data" / "train"
 MAX_JOINTS_PER_LIMB = 2
 TORSO = "torso/0"
 _JOINT_NAME = re.compile(r"^limb([xy])/(\d+)$")
@@ -176,6 +178,8 @@ def load_robot(
         raise RobotError(path, f"root element is <{root.tag}>, expected <mujoco>")
 
     tree = _parse_tree(path, root)
+    if len(tree) < 2:
+        raise RobotError(path, f"no limbs: '{TORSO}' alone has no joint or motor to control")
     if len(tree) > max_limbs:
         raise RobotError(
             path, f"{len(tree)} limbs (torso included) exceed MAX_LIMBS = {max_limbs}"
@@ -315,10 +319,15 @@ def load_robot(
         except (OSError, json.JSONDecodeError) as e:
             raise RobotError(metadata_path, f"unreadable metadata ({e})") from None
         robot_dof = sum(len(limb.joints) for limb in limbs)
+        if not isinstance(metadata, dict):
+            raise RobotError(metadata_path, "metadata is not a JSON object")
+        missing = [key for key in METADATA_KEYS if key not in metadata]
+        if missing:
+            raise RobotError(metadata_path, f"metadata lacks {', '.join(missing)} (the robot's limb and hinge counts)")
         for key, value in (("num_limbs", len(limbs) - 1), ("dof", robot_dof)):
-            if key in metadata and int(metadata[key]) != value:
+            if not isinstance(metadata[key], int) or metadata[key] != value:
                 raise RobotError(
-                    path, f"metadata says {key} = {metadata[key]} but the XML has {value}"
+                    path, f"metadata says {key} = {metadata[key]!r} but the XML has {value}"
                 )
 
     return Robot(

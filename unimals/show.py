@@ -19,8 +19,11 @@ import argparse
 import os
 import subprocess
 import sys
+import warnings
 import xml.etree.ElementTree as ET
 from pathlib import Path
+
+import numpy as np
 
 
 BACKENDS = ("egl", "osmesa")
@@ -33,8 +36,6 @@ class RenderError(RuntimeError):
 def probe_backend(backends: tuple[str, ...] = BACKENDS) -> str | None:
     """The first of `backends` with which MuJoCo can make an offscreen OpenGL context, tried in a
     fresh process each (a backend is fixed when mujoco is first imported); None if none works."""
-    import warnings
-
     code = "import mujoco; c = mujoco.GLContext(16, 16); c.make_current(); c.free()"
     for backend in backends:
         env = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
@@ -93,8 +94,7 @@ def _scene_xml(text: str) -> str:
 def render(xml_path: str | os.PathLike, out: str | os.PathLike, *, width: int = 800,
            height: int = 600, settle: float = 0.0, azimuth: float = 120.0,
            elevation: float = -20.0) -> Path:
-    import mujoco
-    import numpy as np
+    import mujoco  # here, not at the top: headless_gl() must choose the GL backend before mujoco loads
 
     text = Path(xml_path).read_text()
     model = mujoco.MjModel.from_xml_string(_scene_xml(text))
@@ -124,7 +124,7 @@ def render(xml_path: str | os.PathLike, out: str | os.PathLike, *, width: int = 
     renderer.close()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    import matplotlib
+    import matplotlib  # slow to import; Agg before pyplot
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

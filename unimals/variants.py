@@ -35,10 +35,11 @@ import zlib
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from unimals.design_space import DEFAULT, VARIANT_RANGES, DesignSpace, allowed_joint_ranges
-from unimals.generator import RobotState, base_contact_pairs, check_validity, update_head_height
-from unimals.writer import load_state, save_robot
+from unimals.state import RobotState, base_contact_pairs, update_head_height
+from unimals.writer import check_validity, load_state, save_robot
 
 KINDS = ("armature", "density", "damping", "gear", "limb_shape", "joint_angle")
 
@@ -124,8 +125,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
-
-    from tqdm import tqdm
 
     meta_dir = Path(args.robots) / "metadata"
     files = sorted(meta_dir.glob("*.json"))

@@ -19,6 +19,7 @@ rounded to 4 decimals (§4.1), other floats use Python ``repr``; integers stay i
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -29,17 +30,15 @@ from typing import Any, Iterable
 import mujoco
 
 from unimals.design_space import DEFAULT, DesignSpace
-from unimals.generator import (
+from unimals.state import (
     GROWTH,
     MIRROR,
     TORSO,
     Limb,
     RobotState,
     base_contact_pairs,
-    check_validity,
     head_height,
     limb_geom,
-    rest_contacts,
 )
 
 
@@ -254,6 +253,59 @@ def robot_xml(
     ET.indent(root, space="  ")
     body = ET.tostring(root, encoding="unicode").replace(" />", "/>")
     return "<?xml version='1.0' encoding='UTF-8'?>\n" + body + "\n"
+
+
+# ---------------------------------------------------------------------------------------------
+# Validity (§5.4)
+
+
+@dataclasses.dataclass(frozen=True)
+class Validity:
+    ok: bool
+    com_y: float
+    bad_contacts: tuple[tuple[str, str], ...]
+    contacts: tuple[tuple[str, str], ...]
+
+    @property
+    def reason(self) -> str:
+        parts = []
+        if self.com_y != 0.0:
+            parts.append(f"centre of mass y = {self.com_y!r} (not bilaterally symmetric)")
+        if self.bad_contacts:
+            parts.append(
+                "self-intersection at rest between "
+                + ", ".join(f"{a} and {b}" for a, b in self.bad_contacts)
+            )
+        return "; ".join(parts) or "valid"
+
+
+def rest_contacts(state: RobotState, *, filterparent: bool = False, space: DesignSpace = DEFAULT):
+    """(torso subtree COM, sorted distinct geom-name pairs in contact at rest)."""
+    xml = robot_xml(state, space=space, minimal=True, filterparent=filterparent, excludes=())
+    model = mujoco.MjModel.from_xml_string(xml)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    torso = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, TORSO)
+    pairs = set()
+    for i in range(data.ncon):
+        c = data.contact[i]
+        a = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, int(c.geom1))
+        b = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, int(c.geom2))
+        pairs.add(tuple(sorted((a, b))))
+    return tuple(float(v) for v in data.subtree_com[torso]), tuple(sorted(pairs))
+
+
+def check_validity(
+    state: RobotState,
+    allowed: Iterable[tuple[str, str]] | None = None,
+    space: DesignSpace = DEFAULT,
+) -> Validity:
+    """§5.4 on the rest pose: COM y exactly 0.0 and every contact (filterparent disabled, no
+    exclusions, no floor) between an allowed geom pair (default: ``state.contact_pairs``)."""
+    allowed_set = set(state.contact_pairs if allowed is None else (tuple(sorted(p)) for p in allowed))
+    com, contacts = rest_contacts(state, filterparent=False, space=space)
+    bad = tuple(p for p in contacts if p not in allowed_set)
+    return Validity(ok=(com[1] == 0.0 and not bad), com_y=com[1], bad_contacts=bad, contacts=contacts)
 
 
 # ---------------------------------------------------------------------------------------------

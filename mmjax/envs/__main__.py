@@ -9,25 +9,27 @@ env steps/s of the jitted scan (compile time separate).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
 from typing import Sequence
 
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mmjax.config import TASKS, EnvConfig
+from mmjax.envs.core import make_env
+from mmjax.envs.terrain_check import check
+from mmjax.errors import reports_user_errors
+from unimals.robot import load_robot_dir
+
 
 def _rollout(args) -> dict:
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
-
-    from mmjax.envs import EnvConfig, make_env
-    from unimals.robot import load_robot_dir
-
     t0 = time.perf_counter()
     robots = load_robot_dir(args.robots, limit=args.limit)
-    cfg = EnvConfig(task=args.task, num_envs=args.envs) if not args.reference else EnvConfig.reference(
-        task=args.task, num_envs=args.envs)
-    env = make_env(robots, cfg)
+    env = make_env(robots, EnvConfig.reference() if args.reference else EnvConfig(), args.task, args.envs)
     build_s = time.perf_counter() - t0
     probs = jnp.ones(env.num_robots) / env.num_robots
     A = 2 * env.max_limbs
@@ -81,9 +83,8 @@ def _rollout(args) -> dict:
     }
 
 
+@reports_user_errors
 def main(argv: Sequence[str] | None = None) -> int:
-    from mmjax.envs.core import TASKS
-
     parser = argparse.ArgumentParser(prog="python -m mmjax.envs", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("rollout", help="random-action rollout with per-task statistics")
@@ -110,16 +111,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.limit is not None and args.limit < 1:
         print("error: --limit must be positive", file=sys.stderr)
         return 2
-    from mmjax.template import TemplateError
-    from unimals.robot import RobotError
-
-    try:
-        if args.command == "check-terrain":
-            return _check_terrain(args)
-        out = _rollout(args)
-    except (RobotError, TemplateError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    if args.command == "check-terrain":
+        return _check_terrain(args)
+    out = _rollout(args)
     if args.json:
         print(json.dumps(out, indent=2))
     else:
@@ -129,11 +123,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _check_terrain(args) -> int:
-    import dataclasses
-
-    from mmjax.envs.terrain_check import check
-    from unimals.robot import load_robot_dir
-
     results = check(load_robot_dir(args.robots, limit=args.limit), args.task, num_envs=args.envs,
                     steps=args.steps, seed=args.seed)
     if args.json:

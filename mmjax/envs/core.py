@@ -4,11 +4,11 @@
 env carries its robot index, and a finished episode is auto-reset inside ``step`` with a new
 robot drawn from ``robot_probs`` and, for terrain tasks, a freshly generated terrain.
 
-Semantics (`metamorph_reference.md` §1-§5):
+Semantics (those of the original MetaMorph environments, with the fixes of `EnvConfig`):
 
-* one control step = ``frame_skip`` (4) MJX physics steps with the action held; observations,
-  reward and termination read ``mjx.Data`` right after the last substep (positions one substep
-  stale, velocities post-step, as the reference);
+* one control step = ``frame_skip`` (4) MJX physics steps with the action held (`mmjax.physics`);
+  observations, reward and termination read ``mjx.Data`` right after the last substep
+  (positions one substep stale, velocities post-step, as in the original);
 * reward: FT/VT/obstacles/cylinders ``(x_after - x_before) / dt`` of the torso body; escape
   ``|xy_after| - |xy_before|`` (not divided by dt) plus ``escape_bonus`` on success;
 * terminated: fall (``round(z_torso - ground, 3) <= ratio * (z_xml - 0.2)``, ground = 1 on FT, the
@@ -34,99 +34,15 @@ import jax
 import jax.numpy as jnp
 from mujoco import mjx
 
-from mmjax.envs import observations as O
-from mmjax.envs import terrain as T
-from mmjax.physics import actions_to_ctrl
+from mmjax import physics
+from mmjax.config import TASKS, EnvConfig
+import mmjax.envs.observations as O
+import mmjax.envs.terrain as T
+from mmjax.errors import UserError
 from mmjax.template import Template, build_template
 
-TASKS = ("ft", "vt", "obstacles", "cylinders", "escape")
 FALL_RATIOS = {"ft": 0.5, "vt": 0.3, "obstacles": 0.5, "cylinders": 0.5, "escape": 0.5}
 TORSO = 1  # MuJoCo body id of the torso (template slot 0)
-
-
-@dataclasses.dataclass(frozen=True)
-class EnvConfig:
-    """Task, batch and the env-side fidelity flags (True = the reference's bug fixed)."""
-
-    task: str = "ft"
-    num_envs: int = 32
-    frame_skip: int = 4
-    episode_length: int = 1000
-    fall_ratio: float | None = None  # ENV.STAND_HEIGHT_RATIO; None: per task (0.5, VT 0.3)
-    edge_y: float = 19.0  # |y| >= this ends VT/obstacle episodes (20 - |y| <= 1)
-    escape_bonus: float = 100.0
-    escape_radius: float | None = None  # None: TERRAIN.SIZE[0] - 8 = 42 m
-    ctrl_cost_weight: float = 0.0  # ENV.CTRL_COST_WEIGHT (0 in every shipped config)
-    reset_noise: float = 0.005  # Uniform(-x, x) on every real qpos and qvel entry (§5.7)
-    nan_velocity_limit: float = 1e3  # |qvel| above this counts as a blown-up simulation
-    max_terrain_resets: int | None = None
-    """Terrains generated per step for auto-resets (the envs that finished); None:
-    min(num_envs, max(8, num_envs // 16)). Envs finishing beyond it in one step keep their
-    previous terrain (counted in ``info['terrain_reused']``)."""
-
-    ls_iterations: int = 10
-    """Line-search iterations of the constraint solver per solver iteration (MuJoCo's default
-    is 50). Under vmap MJX's line search runs all of them on every solver iteration (its loop
-    over the batch becomes a select), where MuJoCo C stops when done: in 240 000 substeps of
-    random actions on the 100 benchmark robots C never took more than 10 line-search
-    evaluations, and the template passes the equivalence check against C unchanged at 4 or 10
-    (BENCHMARKS.md, "Solver line search"). 10 is that much faster and changes nothing measured;
-    50 is MuJoCo's setting."""
-
-    renormalize_reset_quat: bool = True
-    """§5.7 / quirk 9. The reference adds the reset noise to the torso quaternion and does not
-    renormalise it. True: the quaternion is renormalised after the noise."""
-
-    exact_heightmap: bool = True
-    """§2.7, §5.1 / quirks 2-3. The reference writes the heightmap array into MuJoCo height
-    fields mirrored in y (rubble and bowl bumps are seen on the wrong side) with vertex spacing
-    2 L/(n-1) instead of the observation's 0.1 m. True: physics = observation (vertices at cell
-    centres, 0.1 m apart, not mirrored); rows also use floor(10 (y_top - y)) instead of the
-    reference's R/2 - floor(10 y), which is one row off for y not on the grid."""
-
-    obstacles_on_floor: bool = True
-    """§5.4 / quirk 4. The reference's obstacle boxes float 0.1 m above the floor up to z = 5.1
-    while its heightmap reports 3.0, and walls reach z = 3 while it reports 4. Here obstacles
-    and walls are 2 m blocks on the floor (top z = 3) in both settings; True reports the true
-    height (3) for walls, False reports the reference's 4. (The reference's 0.1 m gap under the
-    obstacles is not modelled.)"""
-
-    keep_contact_exclusions: bool = True
-    """§11.2 / quirk 5. The reference drops the robots' <contact><exclude> pairs. True: kept.
-    (A template option: used when ``make_env`` builds the template from robots.)"""
-
-    dfs_augmentation: bool = False
-    """§9 / §14. DFS-order augmentation: every episode sees its robot's tokens in a random depth-
-    first order (the children of every limb visited in a random order), actions mapped back to
-    the robot's own order. Applied by the trainer, which wraps the env in
-    ``mmjax.envs.augment.DFSAugmentedEnv`` (the reference's partial version, a full mirror
-    with probability 0.5, is not reproduced)."""
-
-    @staticmethod
-    def reference(**kw) -> EnvConfig:
-        """Every env-side fix off (the reference's behaviour)."""
-        return EnvConfig(
-            renormalize_reset_quat=False, exact_heightmap=False, obstacles_on_floor=False,
-            keep_contact_exclusions=False, **kw,
-        )
-
-    @property
-    def ratio(self) -> float:
-        return FALL_RATIOS[self.task] if self.fall_ratio is None else self.fall_ratio
-
-    @property
-    def terrain_resets(self) -> int:
-        if self.max_terrain_resets is not None:
-            return max(1, min(self.num_envs, self.max_terrain_resets))
-        return min(self.num_envs, max(8, self.num_envs // 16))
-
-    def validate(self) -> None:
-        if self.task not in TASKS:
-            raise ValueError(f"unknown task {self.task!r}; expected one of {TASKS}")
-        if self.num_envs < 1 or self.frame_skip < 1 or self.episode_length < 1:
-            raise ValueError("num_envs, frame_skip and episode_length must be positive")
-        if self.ls_iterations < 1:
-            raise ValueError(f"ls_iterations must be positive, got {self.ls_iterations}")
 
 
 @flax.struct.dataclass
@@ -137,7 +53,7 @@ class Obs:
     hfield: jax.Array  # (N, 1410) heightmap (terrain tasks), (N, 0) for ft
     robot_idx: jax.Array  # (N,) int32, the robot this observation is of
     # (N, L) int32 token index of each token's parent limb; -1 for the torso and padding. The
-    # reference's `edges` key in another form (read by the GNN baseline and the DFS augmentation).
+    # original's `edges` key in another form (read by the GNN baseline and the DFS augmentation).
     limb_parent: jax.Array
 
 
@@ -161,26 +77,46 @@ def _where(mask, a, b):
     return jax.tree.map(lambda x, y: jnp.where(mask.reshape(mask.shape + (1,) * (x.ndim - 1)), x, y), a, b)
 
 
+class EnvError(UserError):
+    """An env that cannot be built as asked (task, number of envs, template)."""
+
+
+def draw_robots(key, robot_probs, n: int):
+    """(n,) int32 robot indices, i.i.d. from the balancing probabilities (every robot draw of
+    an env's reset and auto-reset)."""
+    logits = jnp.log(jnp.asarray(robot_probs, jnp.float32))
+    return jax.random.categorical(key, logits, shape=(n,)).astype(jnp.int32)
+
+
 class Env:
     """N envs of one task over a template (see the module docstring)."""
 
-    def __init__(self, template: Template, config: EnvConfig):
-        config.validate()
-        self.template, self.config = template, config
-        self.spec = T.spec_for(config.task, config.exact_heightmap, config.obstacles_on_floor)
-        T.check_terrain_memory(self.spec, config.num_envs, T.device_bytes_limit())
+    def __init__(self, template: Template, config: EnvConfig, task: str = "ft", num_envs: int = 32):
+        if task not in TASKS:
+            raise EnvError(f"unknown task {task!r}; expected one of {', '.join(TASKS)}")
+        problems = config.problems() + ([f"num_envs must be >= 1 (got {num_envs})"] if num_envs < 1 else [])
+        if problems:
+            raise EnvError("; ".join(problems))
+        self.template, self.config, self.task, self.num_envs = template, config, task, int(num_envs)
+        self.spec = T.spec_for(task, config.exact_heightmap, config.obstacles_on_floor)
+        T.check_terrain_memory(self.spec, self.num_envs, T.device_bytes_limit())
         want = None if self.spec is None else self.spec.geom()
         if template.layout.terrain != want:
-            raise ValueError(
-                f"template terrain {template.layout.terrain} does not match task {config.task!r} ({want}); "
-                "build it with make_env(robots, config)"
+            raise EnvError(
+                f"template terrain {template.layout.terrain} does not match task {task!r} ({want}); "
+                "build it with make_env(robots, config, task)"
             )
         maps = template.maps
-        self.num_envs = config.num_envs
         self.num_robots = template.num_robots
         self.max_limbs = maps.token_mask.shape[1]
         self.token_dim = O.TOKEN_DIM
         self.hfield_dim = 0 if self.spec is None else O.HFIELD_DIM
+        self.episode_length = config.episode_length
+        self.fall_ratio = FALL_RATIOS[task] if config.fall_ratio is None else config.fall_ratio
+        if config.max_terrain_resets is not None:
+            self.terrain_resets = max(1, min(self.num_envs, config.max_terrain_resets))
+        else:
+            self.terrain_resets = min(self.num_envs, max(8, self.num_envs // 16))
         tabs = O.token_tables(template)
         self._tab = {f.name: jnp.asarray(getattr(tabs, f.name)) for f in dataclasses.fields(tabs)}
         self._act_map = jnp.asarray(maps.actuator_action)
@@ -189,11 +125,8 @@ class Env:
         self._act_pad = jnp.asarray(~maps.joint_mask.reshape(maps.joint_mask.shape[0], -1))
         self._qmask, self._vmask = jnp.asarray(maps.qpos_mask), jnp.asarray(maps.qvel_mask)
         self._h0 = jnp.asarray([r.torso_height - 0.2 for r in template.robots], jnp.float32)
-        # opt.ls_iterations is a static field of the MJX model (it sizes the line-search scan)
-        stacked = template.model.replace(opt=template.model.opt.replace(ls_iterations=config.ls_iterations))
-        if self.spec is not None:  # per-env elevation data replaces the template's
-            stacked = stacked.replace(hfield_data=jnp.zeros((self.num_robots, 0), stacked.hfield_data.dtype))
-        self._stacked = stacked
+        self.stacked = physics.prepare(template, ls_iterations=config.ls_iterations,
+                                       per_env_terrain=self.spec is not None)
         self._dt = template.mj_model.opt.timestep * config.frame_skip
         self._ground_z = template.layout.ground_z
         self._escape_radius = (
@@ -202,35 +135,15 @@ class Env:
 
     # ------------------------------------------------------------------ pieces
 
-    def _model(self, k, terrain):
-        m = jax.tree.map(lambda x: x[k], self._stacked)
-        if self.spec is not None:
-            m = m.replace(hfield_data=terrain)
-        return m
+    def physics_terrain(self, terrain):
+        """The per-env elevation data physics reads: the state's, None on flat terrain."""
+        return None if self.spec is None else terrain
 
-    def physics_step(self, robot_idx, terrain, data, ctrl):
-        """``frame_skip`` MJX steps for every env with its own robot and terrain."""
-
-        def one(k, h, d, u):
-            m = self._model(k, h)
-            d = d.replace(ctrl=u)
-            return jax.lax.fori_loop(0, self.config.frame_skip, lambda _, x: mjx.step(m, x), d)
-
-        return jax.vmap(one)(robot_idx, terrain, data, ctrl)
-
-    def reset_qpos_qvel(self, robot_idx, key):
-        """Rest pose (torso at z_xml + 1, hinges 0, zero velocity) plus Uniform noise on every
-        coordinate the robot has (§5.7), quaternion renormalised iff the flag says so."""
-        noise = self.config.reset_noise
-        qpos0 = self._stacked.qpos0[robot_idx]
-        kq, kv = jax.random.split(key)
-        qm, vm = self._qmask[robot_idx], self._vmask[robot_idx]
-        qpos = qpos0 + jnp.where(qm, jax.random.uniform(kq, qpos0.shape, minval=-noise, maxval=noise), 0.0)
-        if self.config.renormalize_reset_quat:
-            quat = qpos[..., 3:7]
-            qpos = qpos.at[..., 3:7].set(quat / jnp.linalg.norm(quat, axis=-1, keepdims=True))
-        qvel = jnp.where(vm, jax.random.uniform(kv, vm.shape, minval=-noise, maxval=noise), 0.0)
-        return qpos, qvel
+    def reset_state(self, robot_idx, key):
+        """(qpos, qvel) of fresh episodes of these robots (`mmjax.physics.reset_state` with the
+        env's noise and quaternion setting)."""
+        return physics.reset_state(self.stacked, self._qmask, self._vmask, robot_idx, key,
+                                   self.config.reset_noise, self.config.renormalize_reset_quat)
 
     def _ground_and_hfield(self, d, terrain):
         """(ground height under the torso, 1410 heightmap) for one env."""
@@ -264,17 +177,6 @@ class Env:
         spec = self.spec
         return jax.vmap(lambda k: T.generate_data(k, spec))(jax.random.split(key, n)).astype(jnp.float32)
 
-    def _kinematics(self, robot_idx, terrain, data):
-        def one(k, h, d):
-            m = self._model(k, h)
-            return mjx.com_pos(m, mjx.kinematics(m, d))
-
-        return jax.vmap(one)(robot_idx, terrain, data)
-
-    def _draw(self, key, robot_probs, n):
-        logits = jnp.log(jnp.asarray(robot_probs, jnp.float32))
-        return jax.random.categorical(key, logits, shape=(n,)).astype(jnp.int32)
-
     # ------------------------------------------------------------------ API
 
     def reset(self, key, robot_probs, robot_idx=None) -> EnvState:
@@ -284,15 +186,13 @@ class Env:
         N = self.num_envs
         key, kr, kq, kt = jax.random.split(key, 4)
         if robot_idx is None:
-            robot_idx = self._draw(kr, robot_probs, N)
+            robot_idx = draw_robots(kr, robot_probs, N)
         else:
             robot_idx = jnp.asarray(robot_idx, jnp.int32).reshape(N)
         terrain = self._new_terrain(kt, N)
-        one = mjx.make_data(self.template.mj_model, impl="jax")
-        data = jax.tree.map(lambda x: jnp.broadcast_to(x, (N,) + x.shape), one)
-        qpos, qvel = self.reset_qpos_qvel(robot_idx, kq)
-        data = data.replace(qpos=qpos, qvel=qvel)
-        data = jax.vmap(lambda k, h, d: mjx.forward(self._model(k, h), d))(robot_idx, terrain, data)
+        data = physics.reset(self.stacked, self._qmask, self._vmask, physics.batch_data(self.template, N), robot_idx,
+                             kq, self.config.reset_noise, self.config.renormalize_reset_quat,
+                             self.physics_terrain(terrain))
         obs = self.observe(data, robot_idx, terrain)
         zf, zi, zb = jnp.zeros((N,), jnp.float32), jnp.zeros((N,), jnp.int32), jnp.zeros((N,), bool)
         info = dict(fell=zb, edge=zb, success=zb, timeout=zb, nan_reset=zb, terrain_reused=zb,
@@ -305,8 +205,8 @@ class Env:
     def step(self, state: EnvState, actions, robot_probs) -> EnvState:
         cfg, N = self.config, self.num_envs
         k = state.robot_idx
-        ctrl = actions_to_ctrl(self._act_map[k], self._act_mask[k], actions)
-        stepped = self.physics_step(k, state.terrain, state.data, ctrl)
+        ctrl = physics.actions_to_ctrl(self._act_map[k], self._act_mask[k], actions)
+        stepped = physics.step(self.stacked, k, state.data, ctrl, cfg.frame_skip, self.physics_terrain(state.terrain))
 
         bad = ~(jnp.isfinite(stepped.qpos).all(-1) & jnp.isfinite(stepped.qvel).all(-1))
         bad |= (jnp.abs(jnp.where(jnp.isfinite(stepped.qvel), stepped.qvel, 0.0)) > cfg.nan_velocity_limit).any(-1)
@@ -317,17 +217,17 @@ class Env:
         ground, _ = jax.vmap(self._ground_and_hfield)(data, state.terrain)
         before, after = state.data.xpos[:, TORSO], data.xpos[:, TORSO]
         torso_height = jnp.round(after[:, 2] - ground, 3)
-        fell = torso_height <= cfg.ratio * self._h0[k]
+        fell = torso_height <= self.fall_ratio * self._h0[k]
         edge = jnp.zeros_like(fell)
         success = jnp.zeros_like(fell)
-        if cfg.task == "escape":
+        if self.task == "escape":
             r_after = jnp.linalg.norm(after[:, :2], axis=-1)
             reward = r_after - jnp.linalg.norm(before[:, :2], axis=-1)
             success = r_after >= self._escape_radius
             reward = reward + jnp.where(success, cfg.escape_bonus, 0.0)
         else:
             reward = (after[:, 0] - before[:, 0]) / self._dt
-            if cfg.task != "ft":
+            if self.task != "ft":
                 edge = jnp.abs(after[:, 1]) >= cfg.edge_y
         if cfg.ctrl_cost_weight:
             real = ~self._act_pad[k]
@@ -343,11 +243,11 @@ class Env:
 
         # ---- auto-reset
         key, kr, kq, kt = jax.random.split(state.key, 4)
-        new_k = jnp.where(done, self._draw(kr, robot_probs, N), k)
+        new_k = jnp.where(done, draw_robots(kr, robot_probs, N), k)
         terrain = state.terrain
         reused = jnp.zeros_like(done)
         if self.spec is not None:
-            B = cfg.terrain_resets
+            B = self.terrain_resets
             idx = jnp.nonzero(done, size=B, fill_value=N)[0]
             terrain = jax.lax.cond(
                 done.any(),
@@ -356,13 +256,10 @@ class Env:
                 terrain,
             )
             reused = done & (jnp.cumsum(done) > B)
-        qpos, qvel = self.reset_qpos_qvel(new_k, kq)
-        fresh = data.replace(
-            qpos=qpos, qvel=qvel, ctrl=jnp.zeros_like(data.ctrl), qacc_warmstart=jnp.zeros_like(data.qacc_warmstart),
-            time=jnp.zeros_like(data.time),
-        )
+        qpos, qvel = self.reset_state(new_k, kq)
+        fresh = physics.restart(data, qpos, qvel)
         fresh = jax.tree.map(lambda x: jnp.nan_to_num(x) if jnp.issubdtype(x.dtype, jnp.floating) else x, fresh)
-        fresh = self._kinematics(new_k, terrain, fresh)
+        fresh = physics.kinematics(self.stacked, new_k, fresh, self.physics_terrain(terrain))
         data_next = _where(done, fresh, data)
         obs = _where(done, self.observe(data_next, new_k, terrain), final_obs)
 
@@ -377,16 +274,18 @@ class Env:
         )
 
 
-def template_for(robots: Sequence, config: EnvConfig, **kw) -> Template:
+def template_for(robots: Sequence, config: EnvConfig, task: str = "ft", **kw) -> Template:
     """The template of ``robots`` with the task's terrain geom."""
-    spec = T.spec_for(config.task, config.exact_heightmap, config.obstacles_on_floor)
+    spec = T.spec_for(task, config.exact_heightmap, config.obstacles_on_floor)
     return build_template(
         robots, keep_exclusions=config.keep_contact_exclusions, terrain=None if spec is None else spec.geom(), **kw
     )
 
 
-def make_env(robots_or_template, config: EnvConfig) -> Env:
-    """An ``Env`` from a ``Template`` (its terrain must match the task) or a list of robots."""
+def make_env(robots_or_template, config: EnvConfig = EnvConfig(), task: str = "ft", num_envs: int = 32,
+             **template_kw) -> Env:
+    """An ``Env`` from a ``Template`` (its terrain must match the task) or a list of robots
+    (``template_kw``: `build_template` options such as ``max_limbs``)."""
     if isinstance(robots_or_template, Template):
-        return Env(robots_or_template, config)
-    return Env(template_for(list(robots_or_template), config), config)
+        return Env(robots_or_template, config, task, num_envs)
+    return Env(template_for(list(robots_or_template), config, task, **template_kw), config, task, num_envs)

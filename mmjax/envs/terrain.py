@@ -44,7 +44,9 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy import ndimage
 
+from mmjax.envs.observations import GAP_DEPTH
 from mmjax.template import TerrainGeom
 
 DIVS = 10
@@ -119,8 +121,6 @@ class TerrainSpec:
 
     def lookup(self, data: jax.Array, r: jax.Array, c: jax.Array) -> jax.Array:
         """Absolute height of cells (r, c) of H from one env's flat data; GAP_DEPTH outside."""
-        from mmjax.envs.observations import GAP_DEPTH
-
         inside = (r >= 0) & (r < self.nrow) & (c >= 0) & (c < self.ncol)
         rr = jnp.clip(r, 0, self.nrow - 1)
         cc = jnp.clip(c, 0, self.ncol - 1)
@@ -287,8 +287,6 @@ def obstacle_heights(key: jax.Array, spec: TerrainSpec, cylinders: bool) -> jax.
 def _zoom_matrix(n: int, factor: int) -> np.ndarray:
     """(n * factor, n) matrix of scipy's cubic-spline ``zoom`` (order 3) along one axis; the
     2-D zoom is separable, so ``zoom(B) = M @ B @ M.T``."""
-    from scipy import ndimage
-
     eye = np.eye(n)
     return np.stack([ndimage.zoom(eye[i], factor, order=3) for i in range(n)], axis=1).astype(np.float32)
 

@@ -31,7 +31,14 @@ from __future__ import annotations
 import copy
 import dataclasses
 
+import jax
+import jax.numpy as jnp
+import mujoco
 import numpy as np
+
+from mmjax import physics
+from mmjax.config import EnvConfig
+from mmjax.envs.core import TORSO, make_env
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,16 +63,9 @@ class TerrainCheck:
 
 def check(robots, task: str, *, num_envs: int = 4, steps: int = 50, seed: int = 0, drop_height: float = 0.1,
           after_contact: int = 5, pos_tol: float = 0.02, depth_tol: float = 0.005) -> list[TerrainCheck]:
-    import jax
-    import jax.numpy as jnp
-    import mujoco
-    from mujoco import mjx
-
-    from mmjax.envs.core import TORSO, EnvConfig, make_env
-
     if task == "ft":
         raise ValueError("check-terrain needs a terrain task (vt, obstacles, cylinders, escape)")
-    env = make_env(robots, EnvConfig(task=task, num_envs=num_envs))
+    env = make_env(robots, EnvConfig(), task, num_envs)
     tpl, spec = env.template, env.spec
     rng = np.random.default_rng(seed)
     key = jax.random.PRNGKey(seed)
@@ -106,15 +106,17 @@ def check(robots, task: str, *, num_envs: int = 4, steps: int = 50, seed: int = 
                 break
         return x, y, float(around.max())
 
-    def mjx_settle(m, d):
+    def mjx_settle(k, h, d):
+        """The env's own physics (`mmjax.physics.step`) for one env, a batch of one."""
+
         def body(d, _):
-            d = jax.lax.fori_loop(0, frame_skip, lambda _, x: mjx.step(m, x), d)
-            c = d._impl.contact
+            d = physics.step(env.stacked, k[None], d, d.ctrl, frame_skip, h[None])
+            c = jax.tree.map(lambda x: x[0], d._impl.contact)
             on_terrain = (c.geom[:, 0] == terrain_geom) | (c.geom[:, 1] == terrain_geom)
             active = (c.dist < c.includemargin) & on_terrain
             other = jnp.where(c.geom[:, 0] == terrain_geom, c.geom[:, 1], c.geom[:, 0])
-            depth = jnp.full((m.ngeom,), jnp.inf).at[other].min(jnp.where(active, c.dist, jnp.inf))
-            return d, (depth, active.sum(), d.xpos[TORSO])
+            depth = jnp.full((tpl.mj_model.ngeom,), jnp.inf).at[other].min(jnp.where(active, c.dist, jnp.inf))
+            return d, (depth, active.sum(), d.xpos[0, TORSO])
 
         return jax.lax.scan(body, d, None, length=steps)
 
@@ -134,10 +136,10 @@ def check(robots, task: str, *, num_envs: int = 4, steps: int = 50, seed: int = 
         d_c.qpos[:] = qpos
         mujoco.mj_forward(native, d_c)
 
-        m = env._model(jnp.int32(k), h)
-        d0 = mjx.make_data(tpl.mj_model, impl="jax").replace(qpos=jnp.asarray(qpos, jnp.float32))
-        d0 = mjx.forward(m, d0)
-        d_m, (depth_m, ncon_m, torso_m) = settle(m, d0)
+        idx = jnp.asarray([k], jnp.int32)
+        d0 = physics.batch_data(tpl, 1).replace(qpos=jnp.asarray(qpos, jnp.float32)[None])
+        d0 = physics.forward(env.stacked, idx, d0, h[None])
+        d_m, (depth_m, ncon_m, torso_m) = settle(jnp.int32(k), h, d0)
         depth_m, ncon_m, torso_m = np.asarray(depth_m), np.asarray(ncon_m), np.asarray(torso_m, np.float64)
 
         c_depth = np.full((steps, native.ngeom), np.inf)
@@ -166,7 +168,7 @@ def check(robots, task: str, *, num_envs: int = 4, steps: int = 50, seed: int = 
             only = np.isfinite(a) ^ np.isfinite(b)
             if only.any():
                 depth_gap = max(depth_gap, float(np.abs(np.where(np.isfinite(a), a, b)[only]).max()))
-        p_m = np.asarray(d_m.xpos[TORSO], np.float64)
+        p_m = np.asarray(d_m.xpos[0, TORSO], np.float64)
         p_c = np.array(d_c.xpos[TORSO])
         ground = max(0.0, cell_height(h, p_m[0], p_m[1]))
         ground_c = max(0.0, cell_height(h, p_c[0], p_c[1]))

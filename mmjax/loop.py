@@ -1,0 +1,184 @@
+"""The host loop of training: dispatch the compiled iteration, write its metrics while the next
+one runs, save checkpoints; everything else of an iteration happens on device.
+
+`train(run, out_dir)` is the whole loop; `Recorder` holds the files a session writes
+(metrics.csv and TensorBoard through `mmjax.metrics`, checkpoints through
+`mmjax.checkpoint`, summary.json, the progress bar). Process 0 of a multi-host run writes; the
+others compute in step and write nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+from jax.experimental import multihost_utils
+from tqdm import tqdm
+
+from mmjax.checkpoint import Checkpointer
+from mmjax.files import write_json
+from mmjax.finetune import init_from_checkpoint
+from mmjax.metrics import MetricsLogger, flatten_metrics, plot_curve
+from mmjax.run import Run, programs
+
+
+def train(run: Run, out_dir: Path, *, resume: bool = False, stop_after: int = 0, time_limit_min: float = 0.0,
+          out=print) -> dict:
+    """Train `run` (or continue it from its last checkpoint) in `out_dir` until its last
+    iteration, `stop_after` iterations or `time_limit_min` minutes. Returns this session's
+    summary (also appended to OUT/summary.json)."""
+    cfg, total = run.cfg, run.cfg.ppo.num_iterations
+    end = total if stop_after <= 0 else min(stop_after, total)
+    progs = programs(run)
+    rec = Recorder(run, out_dir, main=jax.process_index() == 0)
+    carry, start = rec.first_carry(progs, resume, out)
+    if start >= end:
+        rec.close()
+        out(f"nothing to do: {start} of {total} iterations already done")
+        return {"iterations": [start, start], "finished": start >= total}
+    t0 = time.time()
+    step = progs.compile(carry)
+    rec.compile_s = time.time() - t0
+    out(f"compiled one training iteration in {rec.compile_s:.1f} s")
+    deadline = time.time() + 60 * time_limit_min if time_limit_min > 0 else math.inf
+    rec.start_session(start, total, resume)
+
+    pending, done = None, start  # pending: (iteration, metrics) not yet written
+    try:
+        for it in range(start, end):
+            carry, metrics = step(carry)  # dispatched asynchronously
+            if pending is not None:
+                rec.write(*pending)  # the previous iteration's metrics, while this one runs
+            done, pending = it + 1, (it + 1, metrics)
+            stop = agree(done == end or time.time() > deadline)
+            if done % cfg.train.checkpoint_every == 0 or stop:
+                rec.write(*pending)
+                pending = None
+                rec.checkpoint(done, carry)
+            if stop:
+                break
+        if pending is not None:
+            rec.write(*pending)
+    finally:
+        rec.close()
+    return rec.finish(start, done, total, out)
+
+
+class Recorder:
+    """A session's files: checkpoints, metrics rows, the progress bar, summary.json."""
+
+    def __init__(self, run: Run, out_dir: Path, main: bool):
+        self.run, self.out_dir, self.main = run, Path(out_dir), main
+        self.batch = run.cfg.ppo.batch_size
+        self.checkpointer = Checkpointer(self.out_dir / "checkpoints", keep=run.cfg.train.keep_checkpoints)
+        self.logger = self.bar = None
+        self.rates: list[float] = []
+        self.last_row: dict = {}
+        self.time_before = 0.0
+        self.compile_s = math.nan
+
+    def first_carry(self, progs, resume: bool, out):
+        """(carry, iterations done): the last complete checkpoint on resume, else a fresh
+        carry (started from another run's weights with --init-from)."""
+        cfg = self.run.cfg
+        carry = progs.first(cfg.seed)
+        latest = self.checkpointer.latest_step() if resume else None
+        if latest is not None:
+            carry, meta = self.checkpointer.restore(carry)
+            carry = progs.place(carry)
+            start, self.time_before = int(meta["iteration"]), float(meta.get("time_s", 0.0))
+            if int(carry.train.iteration) != start:
+                raise RuntimeError(f"checkpoint {latest}: iteration {int(carry.train.iteration)} != {start}")
+            out(f"resumed from checkpoint {latest} ({start} iterations done)")
+            return carry, start
+        if resume:
+            out("no complete checkpoint yet: starting from the beginning")
+        if cfg.finetune.init_from:
+            carry, report = init_from_checkpoint(cfg, carry, progs.optimizer)
+            carry = progs.place(carry)
+            for line in report.lines():
+                out(line)
+            if self.main:
+                write_json(self.out_dir / "finetune.json", report.to_dict())
+        return carry, 0
+
+    def start_session(self, start: int, total: int, resume: bool) -> None:
+        train_cfg = self.run.cfg.train
+        if self.main:
+            self.logger = MetricsLogger(self.out_dir, tensorboard=train_cfg.tensorboard,
+                                        purge_step=start + 1 if resume else None)
+            self.logger.truncate_after(start)
+        self.bar = tqdm(total=total, initial=start, unit="it", dynamic_ncols=True, file=sys.stderr, mininterval=1.0,
+                        disable=not (train_cfg.progress and self.main))
+        self.session_t0 = self.last_t = time.time()
+
+    def write(self, done: int, metrics) -> None:
+        metrics = jax.device_get(metrics)
+        now = time.time()
+        dt, self.last_t = now - self.last_t, now
+        rate = self.batch / dt if dt > 0 else float("nan")
+        self.rates.append(rate)
+        row = {"iteration": done, "env_steps": done * self.batch, "time_s": self.time_before + now - self.session_t0,
+               "iteration_s": dt, "steps_per_s": rate}
+        row.update(flatten_metrics(metrics, list(self.run.robot_names)))
+        if self.logger is not None:
+            self.logger.log(row)
+        self.last_row = row
+        self.bar.update(1)
+        self.bar.set_postfix(steps_s=f"{rate:,.0f}", mean_return=f"{row['mean_return']:.1f}", refresh=False)
+
+    def checkpoint(self, done: int, carry) -> None:
+        if self.logger is not None:
+            self.logger.flush()
+        self.checkpointer.save(done, carry, {"iteration": done, "env_steps": done * self.batch,
+                                             "time_s": self.time_before + time.time() - self.session_t0})
+
+    def close(self) -> None:
+        for part in (self.bar, self.checkpointer, self.logger):
+            if part is not None:
+                part.close()
+
+    def finish(self, start: int, done: int, total: int, out) -> dict:
+        session_s = time.time() - self.session_t0
+        steady = self.rates[1:] if len(self.rates) > 1 else self.rates
+        summary = {
+            "iterations": [start, done],
+            "device": f"{jax.devices()[0].device_kind} ({jax.default_backend()})",
+            "devices": self.run.layout.num_devices,
+            "compile_s": round(self.compile_s, 2),
+            "session_s": round(session_s, 2),
+            "steps_per_s_median": float(np.median(steady)) if steady else None,
+            "mean_return": self.last_row.get("mean_return"),
+            "finished": done >= total,
+        }
+        if not self.main:
+            return summary
+        path = self.out_dir / "summary.json"
+        write_json(path, (json.loads(path.read_text()) if path.exists() else []) + [summary])
+        curve = plot_curve(self.out_dir)
+        ret = summary["mean_return"]
+        ret_text = "n/a" if ret is None or (isinstance(ret, float) and math.isnan(ret)) else f"{ret:.2f}"
+        out(f"{'done' if summary['finished'] else 'stopped'}: {done}/{total} iterations, "
+            f"{done * self.batch:,} env steps; mean return {ret_text}; "
+            f"{summary['steps_per_s_median'] or 0:,.0f} steps/s; this session {session_s:.1f} s; curve {curve}")
+        return summary
+
+
+def agree(stop: bool) -> bool:
+    """Process 0's decision, on every process (multi-host runs only): a time limit read from
+    each host's own clock could otherwise stop one host's loop while the others wait in the
+    next iteration's collectives."""
+    if jax.process_count() == 1:
+        return stop
+    return bool(multihost_utils.broadcast_one_to_all(np.asarray(stop)))
+
+
+def sync(name: str) -> None:
+    """A barrier across processes (multi-host runs only)."""
+    if jax.process_count() > 1:
+        multihost_utils.sync_global_devices(name)
