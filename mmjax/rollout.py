@@ -182,9 +182,11 @@ def collect_rollout(cfg: Config, env, policy: PolicyFns, carry: TrainCarry, axis
         key, act_key, value_key = jax.random.split(key, 3)
         obs = env_state.obs
         tokens = norm(obs_stats, obs.tokens)
-        out = policy.act(params, tokens, obs.obs_padding_mask, obs.act_padding_mask, _hfield(mcfg, obs), act_key,
-                         structure=RobotStructure.of(obs))
-        env_state = env.step(env_state, out.actions, robot_probs)
+        with jax.named_scope("policy"):
+            out = policy.act(params, tokens, obs.obs_padding_mask, obs.act_padding_mask, _hfield(mcfg, obs), act_key,
+                             structure=RobotStructure.of(obs))
+        with jax.named_scope("env"):
+            env_state = env.step(env_state, out.actions, robot_probs)
         if fidelity.bootstrap_time_limit:
             final = env_state.final_obs
             truncation_values = policy.value(
@@ -305,14 +307,17 @@ def make_iteration(cfg: Config, env, model: ActorCritic, axis_name=None, num_sha
         return init_carry(cfg, env, model, optimizer, key, axis_name)
 
     def iteration(carry: TrainCarry):
-        carry, rollout, episodes = collect_rollout(cfg, env, policy, carry, axis_name)
+        # The named scopes label the two phases in profiles (experiments/profile_trace.py).
+        with jax.named_scope("rollout"):
+            carry, rollout, episodes = collect_rollout(cfg, env, policy, carry, axis_name)
         if axis_name is not None:
             counters = jax.lax.psum(episodes.pop("counters"), axis_name)
             episodes = dict(gather_shards(episodes, axis_name, axis=1), counters=counters)
-        train, scaler, balance, key, metrics = learn_from_rollout(
-            cfg, update, carry.train, carry.reward_scaler, carry.balance, rollout,
-            episodes["robot"], episodes["length"], episodes["done"], carry.key, axis_name,
-        )
+        with jax.named_scope("update"):
+            train, scaler, balance, key, metrics = learn_from_rollout(
+                cfg, update, carry.train, carry.reward_scaler, carry.balance, rollout,
+                episodes["robot"], episodes["length"], episodes["done"], carry.key, axis_name,
+            )
         raw_reward = metrics.pop("raw_reward")
         stats = update_episode_stats(
             carry.episodes, episodes["robot"], episodes["ret"], episodes["length"], episodes["done"]
