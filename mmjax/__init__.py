@@ -13,8 +13,8 @@ _FLAG_KNOWN = ("0.9.", "0.10.")
 def _with_cpu_flags(xla_flags: str, jaxlib_version: str) -> str:
     """XLA_FLAGS plus ``--xla_cpu_use_fusion_emitters=false`` where this jaxlib knows the flag and
     the user has not set it. XLA's CPU fusion emitters compile MJX's body-tree kinematics of some
-    templates into code 200-400x slower than XLA's older CPU fusion path, and slow every CPU compile
-    (BENCHMARKS.md, "CPU: XLA fusion emitters"); the flag only reaches the CPU backend."""
+    templates into far slower code than XLA's older CPU fusion path, and lengthen every CPU
+    compile (docs/cpu.md); the flag only reaches the CPU backend."""
     if _FLAG in xla_flags or not jaxlib_version.startswith(_FLAG_KNOWN):
         return xla_flags
     return f"{xla_flags} {_FLAG}=false".strip()

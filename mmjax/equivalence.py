@@ -55,7 +55,7 @@ from unimals.robot import load_robot_dir, native_mjcf
 
 TOL = 1e-6
 SOLVER_TOLERANCE = 1e-10  # both sides solve the contact problem this tightly for the check
-GEOMETRY_TOL = 1e-4  # MJX regularises segment closest points by 1e-6 (measured ~1e-6 m)
+GEOMETRY_TOL = 1e-4  # MJX regularises segment closest points by 1e-6 (distances move by ~1e-6 m)
 
 
 @dataclasses.dataclass

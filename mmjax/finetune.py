@@ -3,7 +3,7 @@
     python -m mmjax.train --init-from runs/ft --task vt --robots DIR --out runs/ft2vt
     python -m mmjax.train --init-from runs/ft --finetune.trainable decoder hfield_encoder
 
-What is transferred (`init_from_checkpoint`), as the reference does (§10): the parameters and,
+What is transferred (`init_from_checkpoint`), as the original does: the parameters and,
 by default, the observation normaliser; the optimiser (Adam moments, step count) and the
 learning-rate schedule start fresh. Parameters are matched by name and shape, so a target model
 may differ from the source in its task heads: moving from flat terrain to a terrain task adds a
@@ -13,7 +13,7 @@ initialisation and are listed (`TransferReport`, also written to OUT/finetune.js
 Freezing (`FinetuneConfig.trainable` / `frozen`, substrings of parameter paths such as
 ``params/actor/layer_0/self_attn/in_proj/kernel``) becomes an `optax.multi_transform` in the
 optimiser (`mmjax.ppo.make_optimizer`): frozen arrays get exactly zero updates. The default
-trains everything (the reference's default freezes everything, quirk 11).
+trains everything (the original's default freezes everything).
 """
 
 from __future__ import annotations

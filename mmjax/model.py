@@ -1,4 +1,4 @@
-"""MetaMorph actor-critic: two independent Transformers over limb tokens (reference §8), and
+"""MetaMorph actor-critic: two independent Transformers over limb tokens, and
 the paper's baselines and ablations as other networks / inputs behind the same interface.
 
 Inputs per sample: normalised tokens (L, 52), `obs_padding_mask` (L,) with True = padding
@@ -25,7 +25,7 @@ Variants (`ModelConfig.arch`, `obs`, `pos_embedding`, `context_token`; flags in
   `pos_embedding=none` (NPE) / `onehot` (HPE); `context_token` (NMT with obs=nm) adds a
   robot-ID token.
 
-Initialisation follows PyTorch 1.9 (§8.3), not Flax's defaults. Attention weights are sown into
+Initialisation follows PyTorch 1.9 as the original does, not Flax's defaults. Attention weights are sown into
 the `intermediates` collection (see `attention_weights`).
 
 Dropout is active iff per-sample PRNG keys `dropout_keys` (B,) are passed; every dropout mask of
@@ -267,7 +267,7 @@ def robot_context(cfg: ModelSpec, robot_idx):
 
 
 def _fuse_and_decode(cfg: ModelSpec, h, hfield, out_dim: int):
-    """Late heightmap fusion and the per-token decoder (§8.2 steps 4-5) on (B, L, D) features;
+    """Late heightmap fusion and the per-token decoder (the last two steps of a network's forward pass) on (B, L, D) features;
     called inside a module's compact method, so the layers are that module's."""
     if cfg.uses_hfield:
         g = hfield
@@ -295,7 +295,7 @@ class LimbTransformer(nn.Module):
     per-token decoder. Returns (B, L, out_dim).
 
     HPE (pos_embedding=onehot) appends the one-hot token index to the features instead of
-    adding positions (the reference's `body_idx` feature, §2.10, unshifted and not normalised:
+    adding positions (the original's optional `body_idx` feature, unshifted and not normalised:
     per-slot statistics would turn a per-slot constant into 0). A robot-ID `context` (B, C)
     becomes one extra always-real token after the L limb tokens, embedded by its own linear
     layer without a position; only the limb tokens are decoded."""
@@ -488,7 +488,7 @@ PER_TOKEN_ARCHS = ("metamorph", "gnn")  # per-token outputs; the MLPs output who
 
 
 class ActorCritic(nn.Module):
-    """Independent actor and critic networks of `cfg.arch`; no shared parameters (§8.1).
+    """Independent actor and critic networks of `cfg.arch`; no shared parameters.
 
     __call__(tokens (B, L, F), obs_padding_mask (B, L) bool, hfield (B, H) or None,
     dropout_keys (B,) or None, structure RobotStructure or None) returns (action mean (B, 2L),
@@ -612,7 +612,7 @@ def parameter_counts(cfg: ModelSpec) -> dict[str, int]:
     return counts
 
 
-# --- Masked diagonal Gaussian (§8.4). Masks: True = padded slot, contributes nothing. ---
+# --- Masked diagonal Gaussian (the policy's distribution). Masks: True = padded slot, contributes nothing. ---
 
 
 def masked_gaussian_log_prob(mean, log_std, action, act_padding_mask):

@@ -10,7 +10,7 @@ and reads only ``train/params`` and ``obs_stats``, and the model is rebuilt from
 
 The policy acts exactly as in training (`mmjax.rollout.collect_rollout`): tokens normalised
 with the (frozen) running statistics, clipped, the heightmap raw; deterministic = the mean
-action with dropout off (the paper's evaluation; the reference has only sampling, §10),
+action with dropout off (the paper's evaluation; the original code only samples),
 stochastic = a Gaussian sample with dropout as at rollout time.
 """
 

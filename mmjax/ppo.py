@@ -1,4 +1,4 @@
-"""PPO core as pure functions over pytrees (reference §2.9, §6, §7): normalisers, GAE, losses,
+"""PPO core as pure functions over pytrees, as the original trains: normalisers, GAE, losses,
 the minibatch-epoch update, the learning-rate schedule, and dynamic robot balancing.
 
 No env code here. The trainer's jitted iteration is, in order:
@@ -9,7 +9,8 @@ No env code here. The trainer's jitted iteration is, in order:
     -> `update` from `make_update_fn` (GAE, advantage standardisation, epochs x minibatches)
     -> `update_balance` with the rollout's completed episodes.
 
-`mmjax.testing` has a complete small example of that loop on a stand-in env.
+`mmjax.rollout.make_iteration` is that loop; `mmjax.envs.toy` is a stand-in env it runs on
+without physics (the tests check that it learns there).
 """
 
 from __future__ import annotations
@@ -111,7 +112,7 @@ def normalize(stats: RunningStats, x, clip: float, eps: float = 1e-8):
 
 
 # --------------------------------------------------------------------------------------------
-# Return-based reward scaling (§6.4): r / sqrt(var(discounted return)), no mean subtraction.
+# Return-based reward scaling: r / sqrt(var(discounted return)), no mean subtraction.
 # --------------------------------------------------------------------------------------------
 
 
@@ -149,7 +150,7 @@ def scale_rewards(state: RewardScaler, rewards, dones, gamma: float, clip: float
 
 
 # --------------------------------------------------------------------------------------------
-# GAE (§6.3)
+# GAE
 # --------------------------------------------------------------------------------------------
 
 
@@ -223,7 +224,7 @@ def gather_shards(tree, axis_name, axis: int):
 
 
 # --------------------------------------------------------------------------------------------
-# Losses (§6.6)
+# Losses
 # --------------------------------------------------------------------------------------------
 
 
@@ -245,7 +246,7 @@ def value_loss(values, old_values, returns, clip_eps: float, clip_value: bool = 
 
 
 # --------------------------------------------------------------------------------------------
-# Optimiser and learning-rate schedule (§6.5)
+# Optimiser and learning-rate schedule
 # --------------------------------------------------------------------------------------------
 
 
@@ -360,8 +361,8 @@ class PolicyFns(NamedTuple):
 
 
 def make_policy_fns(model: ActorCritic) -> PolicyFns:
-    """Rollout-time functions. With dropout in the model (§8.5, active at act time as in the
-    reference) each sample gets its own dropout key; the evaluation `mean_action` is
+    """Rollout-time functions. With dropout in the model (active at act time as in the
+    original) each sample gets its own dropout key; the evaluation `mean_action` is
     deterministic (dropout off, no noise)."""
     uses_dropout = model.cfg.uses_dropout
 
@@ -603,7 +604,7 @@ def _variance(x, axis_name=None):
 
 
 # --------------------------------------------------------------------------------------------
-# Dynamic replay-buffer balancing (§7), on device
+# Dynamic replay-buffer balancing, on device
 # --------------------------------------------------------------------------------------------
 
 

@@ -1,13 +1,13 @@
 """The trainer's on-device PPO iteration over the env interface of `mmjax.envs`.
 
-One jitted function per iteration, `(carry) -> (carry, metrics)`, that does everything on device
-(`metamorph_reference.md` §6.2): a `lax.scan` rollout of T steps over the N envs (normalise
+One jitted function per iteration, `(carry) -> (carry, metrics)`, that does everything on device,
+in the original's order: a `lax.scan` rollout of T steps over the N envs (normalise
 tokens with the running statistics, `act`, `env.step` with auto-reset drawing the next robot
 from the balancing probabilities, critic value of the final in-episode observation for
 time-limit bootstrapping, statistics update), return-based reward scaling, the PPO update
 (GAE, epochs x minibatches), the balancing update with the iteration's completed episodes, and
-the iteration's metrics. `mmjax.testing` holds the same loop over its toy env for the core's
-unit tests; this module is the trainer's version over the real interface:
+the iteration's metrics. Every env of the trainer has this interface (the tasks of
+`mmjax.envs.core`, the stand-in `mmjax.envs.toy`, either wrapped by `mmjax.envs.augment`):
 
     env.reset(key, robot_probs) -> state
     env.step(state, actions, robot_probs) -> state      # auto-reset where done
@@ -56,7 +56,7 @@ from mmjax.ppo import (
 # info entries of the env read where an episode ended; its other boolean entries (fell, edge,
 # timeout, nan_reset, terrain_reused, ...) are counted per iteration as metrics info_<name>.
 EPISODE_KEYS = ("episode_return", "episode_length", "episode_robot")
-EPISODE_WINDOW = 10  # per-robot statistics over the last 10 episodes, as the reference logs (§10)
+EPISODE_WINDOW = 10  # per-robot statistics over the last 10 episodes, as the original logs them
 
 # --------------------------------------------------------------------------------------------
 # Per-robot windows of the last W completed episodes (logging only)
@@ -133,7 +133,7 @@ def _hfield(model_cfg, obs):
 
 def init_carry(cfg: Config, env, model: ActorCritic, optimizer, key, axis_name=None) -> TrainCarry:
     """Parameters, optimiser, first env reset (robots drawn uniformly) and the statistics, which
-    also see the initial reset observation (§2.9). Pure; jit it.
+    also see the initial reset observation (as the original's do). Pure; jit it.
 
     Data parallel (`axis_name`; `env` holds this shard's N / D envs): the parameters come from
     the same key on every shard; the env and the carry's key are folded with the shard index,

@@ -195,7 +195,9 @@ def parse_args(argv: list[str]) -> Cli:
                 raise ConfigError(f"--init-from: {e}") from None
             base = dataclasses.replace(base, model=source.model)
             task = task or source.train.task
-        base = for_task(base, task or base.train.task)
+        task = task or base.train.task
+        if task in typing.get_args(TrainTask):  # else the parse below refuses it
+            base = for_task(base, task)
     cli = tyro.cli(Cli, default=Cli(config=base, preset=preset, resume=resume), args=argv,
                    config=(tyro.conf.FlagConversionOff,))
     if resume:

@@ -1,4 +1,4 @@
-"""Baselines and ablations (paper §5) as configurations of the same trainer: every variant's
+"""Baselines and ablations (the paper's) as configurations of the same trainer: every variant's
 parameter count and the inputs it reads, the DFS-order augmentation (depth-first orders, the
 action mapping inverting the observation mapping), short training runs on the toy env through
 the CLI and the sweep script, and one run on the real MJX env."""
@@ -65,7 +65,7 @@ def test_parameter_counts_of_the_variants(capsys):
         for name, c in counts.items():
             print(f"  {name:14s} {c['actor']:>10,} + {c['critic']:>10,} = {c['total']:>10,}")
     d, ref = 128, counts["metamorph"]
-    assert (ref["actor"], ref["critic"]) == (1_657_858, 1_657_729)  # §8.6, unchanged
+    assert (ref["actor"], ref["critic"]) == (1_657_858, 1_657_729)  # the original's counts, unchanged
 
     mlp = variant_model("mlp", num_robots=100)
     width = mlp_hidden_dims(mlp)[0]

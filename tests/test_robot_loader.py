@@ -126,7 +126,7 @@ def test_benchmark_statistics():
     dofs = np.array([r.dof for r in robots])
     assert bodies.min() == 5 and bodies.max() == 11 and dofs.min() == 5 and dofs.max() == 15
     assert dofs.mean() == pytest.approx(10.70)
-    # reference §11.3: gears {150..300}, all damping/armature/stiffness 1
+    # the benchmark files: gears {150..300}, all damping/armature/stiffness 1
     joints = [j for r in robots for j in r.joints]
     assert {j.gear for j in joints} == {150, 200, 250, 300}
     assert {(j.damping, j.armature, j.stiffness) for j in joints} == {(1.0, 1.0, 1.0)}

@@ -113,13 +113,13 @@ def test_rounding_map_and_mirror():
             for p in (90, 135, 180):
                 a, b = ds.sph_sym(rho, t, p), ds.sph_sym(rho, 360 - t, p)
                 assert a[0] == b[0] and a[2] == b[2] and a[1] == -b[1]
-    # the reference map is not always symmetric there (spec §5.4)
+    # the original's map is not always symmetric there
     a, b = ds.sph(0.45, 45, 135), ds.sph(0.45, 315, 135)
     assert (a[0], -a[1], a[2]) != b
 
 
 def test_hinge_axis_table():
-    cases = {  # direction (theta, phi) -> (axis_x, axis_y), spec §4.1
+    cases = {  # direction (theta, phi) -> (axis_x, axis_y) of the capsule's frame
         (0, 180): ((1, 0, 0), (0, 1, 0)),
         (0, 90): ((0, 0, 1), (0, 1, 0)),
         (180, 90): ((0, 0, -1), (0, 1, 0)),
@@ -214,7 +214,7 @@ def test_generated_robots_valid(tmp_path):
         mujoco.mj_forward(m, d)
         tips = [d.site_xpos[k][2] for k in range(m.nsite) if "btm_pos" in m.site(k).name]
         assert min(tips) == pytest.approx(0.2, abs=0.0051)
-        # orientation rules of §5.3: lone limbs lie in the symmetry plane
+        # orientation rules: lone limbs lie in the symmetry plane
         for g in s.limb_list:
             limb = s.limbs[g[0]]
             if len(g) == 1:

@@ -5,11 +5,11 @@
 Recipe per robot ``gen-S-INDEX`` (its own random stream ``numpy.random.default_rng([S, INDEX])``,
 so robots do not depend on each other and any one can be regenerated alone):
 
-1. Draw a target limb count N from the benchmark's limb-count histogram (§9: 4:1, 5:5, 6:8,
+1. Draw a target limb count N from the benchmark's limb-count histogram (4:1, 5:5, 6:8,
    7:16, 8:28, 9:26, 10:16), clipped to [min-limbs, max-limbs].
-2. Bare torso, one ``grow_limb``, then random mutation operators (§6.1, the reference's
-   choice rule) until the robot has >= N limbs (§6.2 with the benchmark's target instead of
-   the initial population's 2-8).
+2. Bare torso, one ``grow_limb``, then random mutation operators (the original's
+   choice rule) until the robot has >= N limbs (as the original's initial population is
+   made, with the benchmark's target instead of its 2-8).
 3. Keep it only if it is trainable and inside the benchmark's envelope: limb count within
    [min-limbs, max-limbs], DoF within [min-dof, max-dof] (default 5-15, the benchmark's
    range), torso height <= max-height (default 1.05 m; benchmark 0.30-1.04), total mass

@@ -3,32 +3,31 @@ the rest-pose checks of :mod:`unimals.writer`.
 
 The reference generator edits an XML document in place; here the robot is a small Python state
 (:class:`RobotState`) from which the MJCF is rebuilt on demand (:mod:`unimals.writer`). The
-state is exactly the reference's state record (§7.2): torso parameters, ``limb_list`` (groups
+state is exactly the original's state record: torso parameters, ``limb_list`` (groups
 in creation order), per-limb metadata (axis type, orientation, parent, attach site, gears),
 ``mirror_sites``, ``contact_pairs`` and ``limb_idx``, plus the order in which limbs were attached
 to each body (document order).
 
-All geometry is derived from the limb parameters with the rounding map ``S`` of §0.2. Choices
-made where the spec allows one (documented again in ``docs/unimals.md``):
+All geometry is derived from the limb parameters with the rounding map ``S`` (:mod:`unimals.design_space`).
+Choices made where the design space allows one (documented again in ``docs/unimals.md``):
 
 * **Mirror by exact y negation.** Coordinates use :func:`unimals.design_space.sph_sym`, which
   for an azimuth above 180 degrees returns the exact y-mirror of the in-(0, 180) direction. A
   mirrored limb is therefore always an exact y-mirror of its partner and the symmetry test
-  (COM y exactly 0.0) fails only for real asymmetry, never for rounding (§5.4 allows this). It
+  (COM y exactly 0.0) fails only for real asymmetry, never for rounding. It
   admits diagonal-down pairs (theta 45/135, phi 135) that the reference's rounding rejects.
-* **Pairs on partner sites keep the reference's identical orientation** (rule 7, quirk 2 of
-  §10): the second limb copies (h, theta, phi) unreflected, so only in-plane orientations pass
+* **Pairs on partner sites keep the original's identical orientation**: the second limb copies (h, theta, phi) unreflected, so only in-plane orientations pass
   the symmetry test below a pair, as in the benchmark.
 * **Primary site of a partner pair** is chosen by string comparison of site names as in the
-  reference (quirk 11); it only decides which of the two gets the lower index.
+  original; it only decides which of the two gets the lower index.
 * **Hinge positions** are ``S(r, theta + 180, 180 - phi)`` computed with the same symmetric
   map, so they too are exact mirrors.
 * **Tip markers** (``limb/btm_pos/k``) are always at ``S(2r + h)``, also after ``limb_params``
-  (the reference's r + h there is quirk 3, fixed).
+  (the original's r + h there is a bug, fixed).
 * **Rest-pose checks** run MuJoCo (C bindings) on a stripped model of the robot (same bodies,
   joints and geoms, no assets, sensors or motors): ``mj_forward``, then ``subtree_com`` of the
   torso and the contact list with ``filterparent`` disabled and no exclusions.
-* **Hinge axes** are the geom-frame columns of §4.1 at all times (the reference writes
+* **Hinge axes** are the geom-frame columns (:func:`unimals.writer.hinge_axis`) at all times (the original writes
   placeholders during growth and the real axes at save; axes do not change the rest pose).
 
 Randomness comes only from the ``numpy.random.Generator`` passed in; dictionaries and sets are
@@ -58,7 +57,7 @@ from unimals.writer import check_validity
 
 
 # ---------------------------------------------------------------------------------------------
-# grow_limb (§5.2)
+# grow_limb
 
 
 def _same_direction(a: Limb, theta: int, phi: int) -> bool:
@@ -79,7 +78,7 @@ def _detach(state: RobotState, k: int) -> None:
 
 
 def grow_limb(state: RobotState, rng: np.random.Generator, space: DesignSpace = DEFAULT) -> int:
-    """One ``grow_limb`` operation (§5.2): up to ``space.grow_attempts`` attempts, the first
+    """One ``grow_limb`` operation: up to ``space.grow_attempts`` attempts, the first
     valid one is committed. Returns the number of limbs added (0, 1 or 2). The head height is
     recomputed afterwards, successful or not."""
     added = 0
@@ -93,7 +92,7 @@ def grow_limb(state: RobotState, rng: np.random.Generator, space: DesignSpace = 
         else:
             count = 2
             partner = state.mirror_sites[site]
-            if partner < site and "torso" not in partner:  # string order, quirk 11
+            if partner < site and "torso" not in partner:  # string order, as the original
                 site, partner = partner, site
         # 3. cap
         if state.num_limbs + count > space.max_limbs:
@@ -104,7 +103,7 @@ def grow_limb(state: RobotState, rng: np.random.Generator, space: DesignSpace = 
         hinges = draw_hinges(rng, axis_type, space)
         theta = _pick(rng, list(space.theta_deg))
         phi = _pick(rng, list(space.phi_deg), space.phi_weights)
-        if count == 2 and theta > 180:  # theta fold for pairs (§3.1)
+        if count == 2 and theta > 180:  # theta fold for pairs (a pair's first limb on the +y side)
             theta = 360 - theta
         parent = body_of_site(site)
         # 6. same-direction rule at mid sites
@@ -126,7 +125,7 @@ def grow_limb(state: RobotState, rng: np.random.Generator, space: DesignSpace = 
         if count == 2:
             if cls == GROWTH:  # same site, reflected azimuth
                 m_site, m_theta = site, (360 - theta) % 360
-            else:  # partner site, identical orientation (reference rule, quirk 2)
+            else:  # partner site, identical orientation (the original's rule)
                 m_site, m_theta = partner, theta
             new.append(
                 Limb(

@@ -1,23 +1,22 @@
-"""Mutation operators of the UNIMAL design space (§6.1), each keeping the robot valid.
+"""Mutation operators of the UNIMAL design space, each keeping the robot valid.
 
 Operators: ``grow_limb, joint_angle, limb_params, dof, density, gear, delete_limb`` (reference
 order). :func:`random_mutation` picks one as the reference does: drop ``grow_limb`` at the limb
 cap, drop ``delete_limb`` at two limbs or fewer, only ``grow_limb`` for a bare torso, then
 uniform. Every operator returns True when it changed the robot.
 
-Reference quirks fixed here (§10), each on purpose:
+Bugs of the original fixed here, each on purpose:
 
-* **limb_params tip marker (quirk 3).** The reference moves ``limb/btm_pos/k`` to r + h; here the
+* **limb_params tip marker.** The original moves ``limb/btm_pos/k`` to r + h; here the
   tip marker is derived from the parameters and always sits at the capsule's far tip, 2r + h,
   so the head height puts the lowest capsule tip exactly at the floor offset.
-* **limb_params without checks (quirk 4).** The new height is now validated (symmetry and no new
-  self-intersection, §5.4) before it is kept; an invalid draw is undone and redrawn, up to
+* **limb_params without checks.** The new height is now validated (symmetry and no new
+  self-intersection) before it is kept; an invalid draw is undone and redrawn, up to
   ``space.grow_attempts`` times, after which the operator changes nothing.
-* **delete_limb keeps the old head height (quirk 5).** Here the head height is recomputed
+* **delete_limb keeps the old head height.** Here the head height is recomputed
   after a deletion too, so every robot starts with its lowest tip at the floor offset.
-* **delete_limb exclusion matching by last character (quirk 6) and stale mirror sites
-  (quirk 7).** Contact pairs naming a deleted limb are removed by exact name, and the deleted
-  limbs' entries of ``mirror_sites`` are dropped (they were never read again in the reference).
+* **delete_limb exclusion matching by last character, and stale mirror sites.** Contact pairs naming a deleted limb are removed by exact name, and the deleted
+  limbs' entries of ``mirror_sites`` are dropped (they were never read again in the original).
 
 Children re-placement after ``limb_params`` is automatic: positions are derived from the
 parameters, so a child's body position is always (new mid or btm point) + S(r, theta, phi).
@@ -47,7 +46,7 @@ def leaf_groups(state: RobotState) -> list[list[int]]:
 def delete_limb(state: RobotState, rng: np.random.Generator, space: DesignSpace = DEFAULT) -> bool:
     """Removes a uniformly chosen leaf group (its bodies, motors and touch sensors go with it,
     as they are derived from the state), its contact pairs and mirror-site entries; the head
-    height is recomputed (quirk 5 fixed). Limb indices are not reused."""
+    height is recomputed (fixed: the original keeps the old one). Limb indices are not reused."""
     groups = leaf_groups(state)
     groups = [g for g in groups if all(not state.child_list(f"limb/{k}") for k in g)]
     if not groups:
@@ -68,7 +67,7 @@ def delete_limb(state: RobotState, rng: np.random.Generator, space: DesignSpace 
 
 def limb_params(state: RobotState, rng: np.random.Generator, space: DesignSpace = DEFAULT) -> bool:
     """New height for one uniformly chosen group (r is fixed), keeping theta and phi; children
-    follow their attach sites; head height recomputed; validity re-checked (quirks 3 and 4
+    follow their attach sites; head height recomputed; validity re-checked (both fixes of the original
     fixed). Returns False (robot unchanged) if no valid height was found."""
     if not state.limb_list:
         return False
@@ -168,7 +167,7 @@ def mutate(state: RobotState, op: str, rng: np.random.Generator, space: DesignSp
 
 
 def random_mutation(state: RobotState, rng: np.random.Generator, space: DesignSpace = DEFAULT) -> str:
-    """One random mutation as the reference chooses it (§6.1); returns the operator's name."""
+    """One random mutation as the original chooses it; returns the operator's name."""
     ops = available_operators(state, space)
     op = ops[int(rng.integers(len(ops)))]
     mutate(state, op, rng, space)
@@ -181,7 +180,7 @@ def random_robot(
     space: DesignSpace = DEFAULT,
     max_ops: int = 2000,
 ) -> tuple[RobotState, list[str]]:
-    """§6.2 procedure for one robot: bare torso, one ``grow_limb``, then random mutations
+    """The original's procedure for one robot: bare torso, one ``grow_limb``, then random mutations
     (:func:`random_mutation`) until ``num_limbs >= target_limbs`` (default:
     drawn from the design space's initial target range). Returns the state and the list of
     operators applied (the recipe)."""

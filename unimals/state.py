@@ -45,7 +45,7 @@ class Hinge:
 
 @dataclasses.dataclass
 class Limb:
-    """Per-limb metadata (§7.2 ``limb_metadata``) plus its geometry parameters."""
+    """Per-limb metadata (the original's ``limb_metadata``) plus its geometry parameters."""
 
     idx: int
     parent: str  # body name: "torso/0" or "limb/<j>"
@@ -66,7 +66,7 @@ class Limb:
 
 @dataclasses.dataclass
 class RobotState:
-    """A UNIMAL robot under construction (§5.1, §7.2)."""
+    """A UNIMAL robot under construction."""
 
     torso_density: float
     limb_density: float
@@ -214,7 +214,7 @@ class RobotState:
 
 
 def new_robot(rng: np.random.Generator, space: DesignSpace = DEFAULT) -> RobotState:
-    """A bare torso: draws torso mode, torso density and the shared limb density (§2, §3.1)."""
+    """A bare torso: draws torso mode, torso density and the shared limb density."""
     mode = space.torso_modes[int(rng.integers(len(space.torso_modes)))]
     tdens = _pick(rng, space.torso_density_values, space.torso_density_weights)
     ldens = _pick(rng, space.limb_density_values, space.limb_density_weights)
@@ -248,7 +248,7 @@ def draw_hinges(rng: np.random.Generator, axis_type: str, space: DesignSpace = D
 
 
 def body_of_site(site: str) -> str:
-    """Body owning a site: names containing 'torso' -> torso/<i>, else limb/<i> (§3.2)."""
+    """Body owning a site: names containing 'torso' -> torso/<i>, else limb/<i>."""
     i = site.split("/")[-1]
     return f"torso/{i}" if "torso" in site else f"limb/{i}"
 
@@ -320,7 +320,7 @@ def world_positions(state: RobotState, space: DesignSpace = DEFAULT) -> dict[int
 
 
 def head_height(state: RobotState, space: DesignSpace = DEFAULT) -> float:
-    """§5.6: Z such that the lowest tip marker (torso (0, 0, -R) included) is at the floor
+    """The head height: Z such that the lowest tip marker (torso (0, 0, -R) included) is at the floor
     offset: ``round(FLOOR_OFFSET - min z, 2)`` with the torso at the origin."""
     zs = [-state.torso_radius]
     world = world_positions(state, space)
@@ -335,7 +335,7 @@ def update_head_height(state: RobotState, space: DesignSpace = DEFAULT) -> None:
 
 def growth_sites(state: RobotState) -> list[tuple[str, str]]:
     """(site name, class) of every growth site, growth sites first then mirror growth sites,
-    each in document order (§5.2 step 1)."""
+    each in document order (where ``grow_limb`` draws its site)."""
     grow = [(TORSO, GROWTH)]
     mirror = []
     for k in state.body_order():
@@ -347,7 +347,7 @@ def growth_sites(state: RobotState) -> list[tuple[str, str]]:
 
 def base_contact_pairs(state: RobotState) -> set[tuple[str, str]]:
     """The allowed pairs implied by the tree: every limb with its parent geom and the two limbs
-    of a pair grown on one shared site (what ``contact_pairs`` accumulates in §5.2 step 10)."""
+    of a pair grown on one shared site (what ``contact_pairs`` accumulates as ``grow_limb`` commits limbs)."""
     pairs = set()
     for limb in state.limbs.values():
         pairs.add(tuple(sorted((limb.parent, limb.name))))

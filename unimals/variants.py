@@ -1,4 +1,4 @@
-"""Zero-shot variant sets of MetaMorph (§8): dynamics (armature, density, damping, gear) and
+"""Zero-shot variant sets of MetaMorph: dynamics (armature, density, damping, gear) and
 kinematics (limb_shape, joint_angle) variations of a robot folder.
 
     python -m unimals.variants --robots DIR --out DIR --kind KIND --per-robot 4 --seed S
@@ -8,7 +8,7 @@ state, ``unimal_state``, from which the varied robot is rebuilt and re-validated
 ``i`` of robot ``NAME`` is ``NAME-KIND-i`` and uses its own random stream
 ``default_rng([S, crc32(NAME), kind number, i])``, so it does not depend on the folder's order.
 
-Ranges are the table of §8. Choices the released material leaves open, made here:
+Ranges are MetaMorph's (:data:`unimals.design_space.VARIANT_RANGES`). Choices the released material leaves open, made here:
 
 * **Per module, mirrored pairs shared.** Every module (limb; the torso too for density) or
   every hinge gets its own value, but the two limbs of a mirrored pair share theirs, so every
@@ -20,7 +20,7 @@ Ranges are the table of §8. Choices the released material leaves open, made her
   [0.8, 1.2]; densities rounded to 0.1 kg/m^3, gears to 0.1.
 * **limb_shape**: per limb group a radius uniform in [0.03, 0.05] (3 decimals) and a height
   uniform in [0.15, 0.45] (2 decimals). Children are re-placed on the new mid/btm sites,
-  the head height is recomputed (§5.6), and the variant must pass the validity checks of §5.4
+  the head height is recomputed, and the variant must pass the validity checks
   (symmetric, no self-intersection at rest outside the tree's allowed pairs); a failing draw
   is redrawn (up to 200 times). Coordinates keep the design space's 0.01 rounding.
 * **joint_angle**: every hinge (shared within a pair) draws uniformly among the 13 ranges that

@@ -1,20 +1,20 @@
 """Writes UNIMAL robots as MetaMorph-format MJCF (``xml/NAME.xml``) plus ``metadata/NAME.json``.
 
-The document has the sections of the MetaMorph/DERL robot template in their order (§1):
+The document has the sections of the MetaMorph/DERL robot files in their order:
 ``compiler, size, option (timestep .005, filterparent disabled), default (motor, joint classes
 incl. normal_joint, site classes, geom), worldbody (light + the torso/0 subtree), actuator
 (one motor per hinge, document order), sensor (IMU, subtree angular momentum, one touch sensor
 per body), asset (empty, reserved for height fields), contact (excludes), asset (materials),
-asset (textures), visual``. The template text itself is written here from the facts of the
-spec (no template file is copied); visual-only elements are reduced to what a viewer needs.
+asset (textures), visual``. The template text itself is written here from the format's facts
+(no template file is copied); visual-only elements are reduced to what a viewer needs.
 
-Before writing, :func:`save_robot` finalises the robot as §5.7 says (motors rebuilt in document
+Before writing, :func:`save_robot` finalises the robot as the original does when saving (motors rebuilt in document
 order, sensors, hinge axes from the geom frame, contact excludes computed at rest with
 ``filterparent`` enabled) and refuses a robot outside the design space with
 :class:`DesignSpaceError` (a ``ValueError``) naming the problem.
 
 Numbers are written without float noise: coordinates are already on the 0.01 grid, axes are
-rounded to 4 decimals (§4.1), other floats use Python ``repr``; integers stay integers.
+rounded to 4 decimals, other floats use Python ``repr``; integers stay integers.
 """
 
 from __future__ import annotations
@@ -71,8 +71,8 @@ def vec(vals: Iterable[Any]) -> str:
 
 
 def hinge_axis(end: tuple[float, float, float], letter: str) -> tuple[float, float, float]:
-    """Column ``letter`` of MuJoCo's frame of a ``fromto`` capsule from the origin to ``end``
-    (§4.1): z = n = -end/|end|, x and y from the shortest-arc rotation of +z onto n; 4 decimals."""
+    """Column ``letter`` of MuJoCo's frame of a ``fromto`` capsule from the origin to ``end``:
+    z = n = -end/|end|, x and y from the shortest-arc rotation of +z onto n; 4 decimals."""
     norm = math.sqrt(end[0] ** 2 + end[1] ** 2 + end[2] ** 2)
     nx, ny, nz = (-end[0] / norm, -end[1] / norm, -end[2] / norm)
     c = nz
@@ -177,7 +177,7 @@ def _torso(parent_elem: ET.Element, state: RobotState, space: DesignSpace) -> No
 
 
 def compute_excludes(state: RobotState, space: DesignSpace = DEFAULT) -> list[tuple[str, str]]:
-    """§5.5: every distinct geom pair in contact at rest with ``filterparent`` enabled."""
+    """The contact excludes: every distinct geom pair in contact at rest with ``filterparent`` enabled."""
     _, pairs = rest_contacts(state, filterparent=True, space=space)
     return list(pairs)
 
@@ -192,7 +192,7 @@ def robot_xml(
     floor: bool = False,
 ) -> str:
     """The robot's MJCF text. ``minimal`` drops everything but the kinematic tree (used for the
-    rest-pose checks: compiles several times faster). ``excludes=None`` computes them (§5.5).
+    rest-pose checks: compiles several times faster). ``excludes=None`` computes them (:func:`compute_excludes`).
     ``floor`` adds a floor plane at z = 0 (for standing checks and pictures; robot files have
     none)."""
     root = ET.Element("mujoco", model="unimal")
@@ -256,7 +256,7 @@ def robot_xml(
 
 
 # ---------------------------------------------------------------------------------------------
-# Validity (§5.4)
+# Validity
 
 
 @dataclasses.dataclass(frozen=True)
@@ -300,7 +300,7 @@ def check_validity(
     allowed: Iterable[tuple[str, str]] | None = None,
     space: DesignSpace = DEFAULT,
 ) -> Validity:
-    """§5.4 on the rest pose: COM y exactly 0.0 and every contact (filterparent disabled, no
+    """Validity on the rest pose: COM y exactly 0.0 and every contact (filterparent disabled, no
     exclusions, no floor) between an allowed geom pair (default: ``state.contact_pairs``)."""
     allowed_set = set(state.contact_pairs if allowed is None else (tuple(sorted(p)) for p in allowed))
     com, contacts = rest_contacts(state, filterparent=False, space=space)
@@ -322,7 +322,7 @@ def design_space_problems(
     increasing; limb groups are lone limbs or pairs; the tree is consistent; orientations lie on
     the design-space grid with the limb pointing into the lower hemisphere; bilateral symmetry
     (COM y exactly 0) and no self-intersection at rest outside the allowed pairs; the torso
-    stands at the head height of §5.6. With ``strict`` also: heights, radii, densities, gears
+    stands at the head height. With ``strict`` also: heights, radii, densities, gears
     and joint ranges take design-space values (variants relax this).
     """
     p: list[str] = []

@@ -1,5 +1,5 @@
 """DFS-order augmentation (the paper's "randomise the visiting order of nodes at the same
-depth", `metamorph_reference.md` §9 / §14): each episode shows its robot's tokens in a random
+depth", an augmentation the paper describes; its code has only a partial version): each episode shows its robot's tokens in a random
 depth-first order, the children of every limb visited in an order drawn at reset, and the
 policy's actions are mapped back to the robot's own order before they reach the physics.
 
@@ -8,12 +8,12 @@ An order is a permutation `order` (L,) of token slots: augmented token j is the 
 0, every subtree stays contiguous, padding stays at the end), so the augmented observation is
 one the robot could have had with its limbs declared in another order. Tokens, both padding
 masks and the parent indices are permuted together (the reference's mirror augmentation leaves
-the action mask unpermuted, §9); `unpermute_actions` is the exact inverse of `permute_actions`,
+the action mask unpermuted); `unpermute_actions` is the exact inverse of `permute_actions`,
 so the log-probabilities the PPO update recomputes in augmented slot order are those of the
 actions the env applied.
 
 `DFSAugmentedEnv` wraps any env of the trainer's interface (`mmjax.envs.core.Env`,
-`mmjax.testing.ToyVecEnv`); the trainer applies it when `EnvConfig.dfs_augmentation` is set.
+`mmjax.envs.toy.ToyEnv`); the trainer applies it when `EnvConfig.dfs_augmentation` is set.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Observations of the reference (`metamorph_reference.md` §2): the 52-number token per limb and
+"""Observations as the original MetaMorph environments give them: the 52-number token per limb and
 the 47 x 30 exteroceptive heightmap.
 
 The token layout is written down once, in ``LIMB_FEATURES`` and ``JOINT_FEATURES``; ``TOKEN_SLICES``
@@ -15,10 +15,10 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-# (name, size, dynamic) in token order (§2.2). Positions and velocities are world-frame; the
+# (name, size, dynamic) in token order. Positions and velocities are world-frame; the
 # static ones are the model's own constants in the parent / body frame.
 LIMB_FEATURES: tuple[tuple[str, int, bool], ...] = (
-    ("body_xpos", 3, True),  # body origin; only x has the torso's x subtracted (quirk 13)
+    ("body_xpos", 3, True),  # body origin; only x has the torso's x subtracted (as in the original: y and z are world)
     ("body_xvelp", 3, True),  # J_pos(body origin) . qvel (stale kinematics, post-step qvel)
     ("body_xvelr", 3, True),  # J_rot(body) . qvel
     ("body_xquat", 4, True),  # (w, x, y, z), not sign-canonicalised
@@ -29,7 +29,7 @@ LIMB_FEATURES: tuple[tuple[str, int, bool], ...] = (
     ("body_mass", 1, False),
     ("body_shape", 2, False),  # geom_size[:2]: sphere (r, 0), capsule (r, half-length)
 )
-# The joint block (§2.3), once for the limb's x hinge and once for its y hinge; zeros if absent.
+# The joint block, once for the limb's x hinge and once for its y hinge; zeros if absent.
 JOINT_FEATURES: tuple[tuple[str, int, bool], ...] = (
     ("qpos", 1, True),  # (q - lo) / (hi - lo)
     ("qvel", 1, True),
@@ -164,7 +164,8 @@ GAP_DEPTH = -10.0  # HFIELD.GAP_DEPTH: the value of cells outside the terrain
 
 
 def _offsets(n: int) -> list[int]:
-    """§2.7: p_j = j/n, p -> -ln(1-p), rescaled so the last equals n, truncated, unique."""
+    """The heightmap's sample offsets along one axis, denser near the robot: p_j = j/n,
+    p -> -ln(1-p), rescaled so the last equals n, truncated, unique."""
     p = np.arange(n) / n
     x = -np.log(1 - p)
     x = x / x[-1] * n
@@ -184,7 +185,7 @@ HFIELD_DIM = len(ROW_OFFSETS) * len(COL_OFFSETS)  # 1410
 
 
 def heightmap(lookup, r0, c0, heading):
-    """The 1410 heightmap values (§2.7): ``lookup(r, c)`` is the absolute height of cell (r, c)
+    """The 1410 heightmap values: ``lookup(r, c)`` is the absolute height of cell (r, c)
     (GAP_DEPTH outside), (r0, c0) the cell under the torso, ``heading`` the torso yaw. The grid
     is rotated in cell space with round-half-to-even, as the reference."""
     dr, dc = jnp.meshgrid(jnp.asarray(ROW_OFFSETS, jnp.float32), jnp.asarray(COL_OFFSETS, jnp.float32), indexing="ij")

@@ -1,34 +1,34 @@
-"""Terrains generated on device, one per env and episode (`metamorph_reference.md` §5).
+"""Terrains generated on device, one per env and episode, as the original MetaMorph tasks make them.
 
 Every non-flat task is one world height field (``TerrainGeom`` in the template) whose elevation
 data is per env: the traced ``hfield_data`` of the env's MJX model. Each generator returns the
-absolute-height array ``H`` (rows grow towards -y, columns towards +x, 0.1 m cells, §5.1) that
+absolute-height array ``H`` (rows grow towards -y, columns towards +x, 0.1 m cells) that
 the heightmap observation reads; the physics data is the same array, so what the robot sees is
 what it walks on:
 
-* ``exact_heightmap=True`` (default, fix of quirks 2 and 3): the height-field vertices sit at the
+* ``exact_heightmap=True`` (default, the fix of the original's mirrored, stretched fields): the height-field vertices sit at the
   cell centres, exactly 0.1 m apart, and MuJoCo's row 0 (at -y) is H's last row, so the
   physics is not mirrored in y;
-* ``exact_heightmap=False`` (the reference): the field spans the full cell extent (vertex spacing
-  ``2 * half_length / (n - 1)``) and H's row 0 is MuJoCo's row 0 (mirrored in y). The reference
+* ``exact_heightmap=False`` (the original): the field spans the full cell extent (vertex spacing
+  ``2 * half_length / (n - 1)``) and H's row 0 is MuJoCo's row 0 (mirrored in y). The original
   stretched each segment separately; here the stretch is over the whole corridor.
 
 Tasks
     vt         corridor x in [-3, 107], |y| <= 20: start flat, then flat + {hill, steps, rubble}
-               segments as §5.3 (all ranges of the spec), base height 1.
+               segments (the ranges are below, in cells), base height 1.
     obstacles  corridor x in [-3, 97], |y| <= 20 plus 1 m boundary walls; 50 placement attempts
                of cuboids with half-sizes in {0.5, ..., 1.0} (footprint 1-2 m), rejection on
-               overlap, 10 tries each (§5.4). An obstacle is a 2 m block resting on the floor
-               (top at z = 3, what the reference's heightmap reports; fix of quirk 4: the
-               reference's boxes float 0.1 m above the floor and reach z = 5.1). Walls: top z = 3
-               (the reference's heightmap says 4; ``obstacles_on_floor=False`` reports 4).
+               overlap, 10 tries each. An obstacle is a 2 m block resting on the floor
+               (top at z = 3, what the original's heightmap reports; the original's boxes float
+               0.1 m above the floor and reach z = 5.1). Walls: top z = 3 (the original's
+               heightmap says 4; ``obstacles_on_floor=False`` reports 4).
     cylinders  the obstacle task with round obstacles, rasterised on the 0.1 m grid (a cell is
-               inside if its centre is). Size distribution (ours; the reference ships none):
+               inside if its centre is). Size distribution (ours; the original ships none):
                radius uniform in {0.3, 0.4, 0.5, 0.6} m (diameters 0.6-1.2 m, thinner than the
                cuboids' 1-2 m footprints), 2 m tall, the same 50 attempts and placement rules.
-    escape     the bowl of §5.5 (S = 50, max height 1.3, bumps on a 2 m grid upsampled by a cubic
+    escape     a bowl (half size S = 50, max height 1.3, bumps on a 2 m grid upsampled by a cubic
                spline, ring ridge at radius 25 m); the whole world is shifted up by the 1 m base
-               used by every other task (the reference spawns at z_xml on a bowl at z ~ 0), so
+               used by every other task (the original spawns at z_xml on a bowl at z ~ 0), so
                heights relative to the ground are unchanged.
 
 Everything physical about an obstacle is in the height field: collisions use MJX's
@@ -53,7 +53,7 @@ DIVS = 10
 BASE = 1.0  # TERRAIN.SIZE[2]: flat ground top
 HFIELD_BASE = 0.1  # MuJoCo height-field base thickness
 
-# VT (§5.3), in cells (0.1 m); lengths are full lengths = 2 x the spec's half-lengths.
+# VT, in cells (0.1 m); lengths are full lengths (twice the original's half-lengths).
 VT_START_FLAT = 3
 VT_SIZE = (55, 20)
 VT_FLAT_LENS = (20, 40, 60)
@@ -68,7 +68,7 @@ VT_RUBBLE_CLIPS = (0.2, 0.3)
 VT_ITERATIONS = 32  # loop bound: each iteration adds >= 2 m; 32 always reach 110 m
 VT_MAX_STRIPS = 40  # 400 rows / 10 rows per strip at least
 
-# Obstacles (§5.4)
+# Obstacles
 OBS_START_FLAT = 3
 OBS_SIZE = (50, 20)
 OBS_WALL = 10  # 1 m boundary walls, in cells
@@ -80,7 +80,7 @@ CYL_RADII = (0.3, 0.4, 0.5, 0.6)  # ours, see the module docstring
 OBS_TOP = 3.0  # obstacle and wall top (z)
 WALL_REPORTED_REFERENCE = 4.0
 
-# Escape bowl (§5.5)
+# Escape bowl
 BOWL_S = 50
 BOWL_MAX_Z = 1.3
 
@@ -134,7 +134,7 @@ class TerrainSpec:
         return jnp.where(inside, h, GAP_DEPTH)
 
     def cell(self, x: jax.Array, y: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """The cell (row, col) of H containing world point (x, y) (§5.1)."""
+        """The cell (row, col) of H containing world point (x, y)."""
         c = jnp.floor(DIVS * (x - self.x0)).astype(jnp.int32)
         if self.exact:  # row r covers y in (y_top - (r + 1) / 10, y_top - r / 10]
             r = jnp.floor(DIVS * (self.y_top - y)).astype(jnp.int32)
@@ -174,7 +174,7 @@ def _choice(key, values, shape=()):
 
 
 def vt_heights(key: jax.Array, spec: TerrainSpec) -> jax.Array:
-    """(400, 1100) absolute heights of one variable-terrain corridor (§5.3)."""
+    """(400, 1100) absolute heights of one variable-terrain corridor."""
     R, C, n = spec.nrow, spec.ncol, VT_ITERATIONS
     ks = jax.random.split(key, 10)
     kind = jax.random.randint(ks[0], (n,), 0, 3)  # 0 hill, 1 steps, 2 rubble
@@ -220,7 +220,7 @@ def vt_heights(key: jax.Array, spec: TerrainSpec) -> jax.Array:
 
 def obstacle_layout(key: jax.Array, cylinders: bool, num: int = OBS_NUM):
     """Placement on the (400, 1000) occupancy grid (row towards +y): (centre row, centre col,
-    half-width rows, half-length cols, radius cells, placed) per attempt (§5.4)."""
+    half-width rows, half-length cols, radius cells, placed) per attempt."""
     R0, C0 = 2 * DIVS * OBS_SIZE[1], 2 * DIVS * OBS_SIZE[0]
     ks = jax.random.split(key, 5)
     if cylinders:
@@ -256,7 +256,7 @@ def obstacle_layout(key: jax.Array, cylinders: bool, num: int = OBS_NUM):
 
 
 def obstacle_heights(key: jax.Array, spec: TerrainSpec, cylinders: bool) -> jax.Array:
-    """(420, 1020) absolute heights: floor 1, walls and obstacles 3 (§5.4)."""
+    """(420, 1020) absolute heights: floor 1, walls and obstacles 3."""
     R, C, w = spec.nrow, spec.ncol, spec.wall
     pr, pc, pw, pl, rad, ok = obstacle_layout(key, cylinders)
     H = jnp.full((R, C), BASE)
@@ -292,7 +292,7 @@ def _zoom_matrix(n: int, factor: int) -> np.ndarray:
 
 
 def bowl_heights(key: jax.Array, spec: TerrainSpec) -> jax.Array:
-    """(1000, 1000) absolute heights of the escape bowl (§5.5), shifted up by 1 m."""
+    """(1000, 1000) absolute heights of the escape bowl, shifted up by 1 m."""
     S, res = BOWL_S, spec.nrow
     u = jnp.linspace(-1.0, 1.0, res)
     rho = jnp.clip(jnp.sqrt(u[:, None] ** 2 + u[None, :] ** 2), 0.04, 1.0)
