@@ -496,7 +496,7 @@ def test_bench_model_flop_count_matches_the_hand_count():
     spec = importlib.util.spec_from_file_location("bench_model", path)
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
-    cfg = ModelConfig()
+    cfg = ModelSpec()
     d, f, L = cfg.d_model, cfg.ffn_dim, cfg.max_limbs
     per_layer = d * 3 * d + d * d + d * f + f * d  # in_proj, out_proj, FFN
     weights = cfg.num_layers * per_layer + cfg.token_dim * d + d * 2  # + embedding, decoder
