@@ -72,6 +72,7 @@ from typing import Annotated, Literal
 import jax
 import tyro
 
+from mmjax import parallel
 from mmjax.checkpoint import checkpoint_meta, complete_steps
 from mmjax.config import (
     PRESETS,
@@ -318,7 +319,11 @@ def resume_problems(cfg: Config, run: Run, out_dir: Path) -> list[str]:
     """Why `cfg` (built into `run`) cannot continue the run saved in `out_dir`: a changed
     field other than `RESUME_MUTABLE`, or derived values (robots, device split, network input
     sizes) other than those the run recorded."""
-    before, after = _flat(load_json(out_dir / "config.json")), _flat(cfg)
+    saved = load_json(out_dir / "config.json")
+    # a run records the devices it resolved (0 = all); compare like with like
+    saved = dataclasses.replace(saved, train=dataclasses.replace(
+        saved.train, devices=parallel.resolve_devices(saved.train.devices)))
+    before, after = _flat(saved), _flat(cfg)
     frozen = sorted(k for k in before if before[k] != after[k] and k not in RESUME_MUTABLE and k != "train.out")
     problems = ([f"cannot change {', '.join(frozen)} of a run (only {', '.join(sorted(RESUME_MUTABLE))})"]
                 if frozen else [])

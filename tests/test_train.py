@@ -230,6 +230,7 @@ def test_output_layout_and_resume_equals_uninterrupted(tmp_path):
     assert summary["iterations"] == [0, n] and not summary["finished"]
     moved = tmp_path / "moved"  # a run folder resumes where it is, not where it was written
     split.rename(moved)
+    as_old_version(moved)  # and one written by an older version resumes the same
     assert train.main(["--resume", str(moved)]) == 0
     split = moved
     _, split_rows = read_csv(split / "metrics.csv")
@@ -243,6 +244,18 @@ def test_output_layout_and_resume_equals_uninterrupted(tmp_path):
     assert png.stat().st_size > 0
     assert metrics_main(["compare", str(full), str(split), "--labels", "one", "--out", str(png)]) == 2
     assert metrics_main(["compare", str(tmp_path / "nothing"), "--out", str(png)]) == 2
+
+
+def as_old_version(run: Path, **model_fields) -> None:
+    """The run folder as an older version wrote it: no run.json, and config.json with the values
+    now derived (the env's task and number of envs, the balancing scale, the model's widths)."""
+    record = json.loads((run / "run.json").read_text())
+    cfg = json.loads((run / "config.json").read_text())
+    cfg["env"].update(task=record["task"], num_envs=cfg["ppo"]["num_envs"])
+    cfg["balance"]["max_episode_length"] = record["episode_length"]
+    cfg["model"].update(record["model"], **model_fields)
+    (run / "config.json").write_text(json.dumps(cfg))
+    (run / "run.json").unlink()
 
 
 def _complete_checkpoints(out: Path) -> list[int]:
@@ -298,6 +311,16 @@ def test_resume_refuses_changed_run_fields_and_out_reuse(tmp_path, capsys):
     assert "cannot change ppo.epochs" in capsys.readouterr().err
     assert train.main(["--task", "toy", "--out", str(out)]) == 2
     assert "already holds a run" in capsys.readouterr().err
+    # run.json: the derived values must still be those the run was built with (here: an old
+    # version's config.json recording another heightmap width than this version derives)
+    from mmjax.files import write_json
+    from mmjax.run import build_run
+
+    write_json(out / "run.json", build_run(tiny(out)).record)
+    as_old_version(out, hfield_dim=4)
+    assert train.main(["--resume", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: --resume {out}: model.hfield_dim was 4, is 6 now") and err.count("\n") == 1, err
 
 
 def test_runs_saved_before_a_field_resume_with_what_they_used(tmp_path):
