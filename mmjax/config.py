@@ -268,6 +268,14 @@ class TrainConfig:
     """Write TensorBoard event files to OUT/tb (needs tensorboardX)."""
     progress: bool = True
     """Show a progress bar with steps/s and the mean return."""
+    eval_every: int = 0
+    """Every this-many iterations, evaluate the current policy (`mmjax.rollout.make_episode_fn`):
+    every training robot for ``eval_trials`` full episodes (to its fall or the time limit, never
+    cut by the rollout's length), actions sampled as in training, statistics frozen; the mean
+    over robots of their mean raw return is the ``eval_return`` column of metrics.csv, in the
+    row of the iteration whose parameters were evaluated. 0 = off."""
+    eval_trials: int = 1
+    """Episodes per robot in each periodic evaluation (different reset noise)."""
     devices: int = 0
     """Data-parallel training over this many devices (`mmjax.parallel`): the envs split evenly,
     one shard per device, gradients and statistics averaged across them; 0 = all devices (of
@@ -297,8 +305,9 @@ class Config:
 
 
 def default() -> Config:
-    """Reference hyperparameters with every fix on."""
-    return Config()
+    """Reference hyperparameters with every fix on; the current policy is evaluated every 10
+    iterations (`TrainConfig.eval_every`)."""
+    return Config(train=TrainConfig(eval_every=10))
 
 
 def reference() -> Config:
@@ -308,6 +317,7 @@ def reference() -> Config:
         ppo=PPOConfig(num_envs=32, rollout_steps=2560),
         fidelity=FidelityConfig.reference(),
         env=EnvConfig.reference(),
+        train=TrainConfig(eval_every=10),
     )
 
 
@@ -316,6 +326,7 @@ def paper() -> Config:
     return Config(
         model=ModelConfig(num_heads=1, encoder_dropout=0.1),
         ppo=PPOConfig(entropy_coef=0.01),
+        train=TrainConfig(eval_every=10),
     )
 
 

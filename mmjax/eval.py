@@ -29,9 +29,11 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Sequence
 
 import numpy as np
+
+from mmjax.rollout import make_episode_fn
 
 DEFAULT_TRIALS = 10
 
@@ -167,38 +169,6 @@ def make_eval_env(policy, robots, task: str | None = None, num_envs: int = 1, ep
 # --------------------------------------------------------------------------------------------
 
 
-def make_episode_fn(policy, env, deterministic: bool = True) -> Callable:
-    """run(params, obs_stats, robot_idx (N,), key) -> (returns, lengths, done), each (N,): reset env i
-    on robot robot_idx[i], step all envs for the env's episode length in one lax.scan, and keep
-    each env's first episode. Pure; jit it."""
-    import jax
-    import jax.numpy as jnp
-
-    act = policy.act_fn
-    T = env.config.episode_length
-    probs = jnp.full((env.num_robots,), 1.0 / env.num_robots)
-
-    def run(params, obs_stats, robot_idx, key):
-        reset_key, loop_key = jax.random.split(key)
-        state = env.reset(reset_key, probs, robot_idx=robot_idx)
-        zeros = jnp.zeros((env.num_envs,), jnp.float32)
-
-        def step(carry, k):
-            state, done, ret, length = carry
-            actions = act(params, obs_stats, state.obs, k, deterministic)
-            state = env.step(state, actions, probs)
-            now = (state.terminated | state.truncated) & ~done
-            ret = jnp.where(now, state.info["episode_return"], ret)
-            length = jnp.where(now, state.info["episode_length"].astype(jnp.float32), length)
-            return (state, done | now, ret, length), None
-
-        init = (state, jnp.zeros((env.num_envs,), bool), zeros, zeros)
-        (_, done, ret, length), _ = jax.lax.scan(step, init, jax.random.split(loop_key, T))
-        return ret, length, done
-
-    return run
-
-
 class Evaluator:
     """Evaluates a policy on an env's robots, R trials each, in batches of env.num_envs envs.
     One compile, reused by every call: other trials and seeds, and other checkpoints of the
@@ -213,7 +183,8 @@ class Evaluator:
         # a context manager around each device run (not the compile), e.g. a file lock that keeps
         # the evaluation from overlapping another process's timed benchmark on the same device
         self._device_lock = device_lock or contextlib.nullcontext
-        self._jit = jax.jit(make_episode_fn(policy, env, deterministic))
+        act = policy.act_fn
+        self._jit = jax.jit(make_episode_fn(lambda p, s, obs, k: act(p, s, obs, k, deterministic), env))
         self._run = None
         self.compile_s = math.nan
 

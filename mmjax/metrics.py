@@ -34,7 +34,8 @@ PER_ROBOT = {
 
 # The scalars sent to TensorBoard, grouped by tag prefix.
 TB_GROUPS = {
-    "return": ("mean_return", "median_return", "episode_return_mean", "episode_return_median"),
+    "return": ("reference_mean_return", "eval_return", "mean_return", "median_return", "episode_return_mean",
+               "episode_return_median"),
     "episode": ("mean_episode_length", "episode_length_mean", "episodes", "terminated_fraction"),
     "loss": ("loss", "policy_loss", "value_loss", "entropy"),
     "ppo": ("approx_kl", "clip_fraction", "learning_rate", "explained_variance", "gradient_steps",
@@ -45,7 +46,7 @@ TB_GROUPS = {
 
 # Leading CSV columns, in this order; the other scalars follow alphabetically, then per robot.
 FIRST_COLUMNS = (
-    "mean_return", "median_return", "mean_episode_length", "episode_return_mean",
+    "reference_mean_return", "eval_return", "eval_length", "mean_return", "median_return", "mean_episode_length", "episode_return_mean",
     "episode_return_median", "episode_length_mean", "episodes", "terminated_fraction",
     "robots_with_episodes", "step_reward_mean", "loss", "policy_loss", "value_loss", "entropy",
     "approx_kl", "clip_fraction", "learning_rate", "explained_variance", "gradient_steps",
@@ -75,7 +76,7 @@ def flatten_metrics(metrics: Mapping[str, Any], robot_names: list[str] | None = 
 
 def _format(v) -> str:
     if isinstance(v, float):
-        return "nan" if math.isnan(v) else repr(v)
+        return "" if math.isnan(v) else repr(v)  # empty = not measured (read back as NaN)
     return str(int(v)) if isinstance(v, (bool, np.bool_)) else str(v)
 
 
@@ -96,10 +97,24 @@ def read_csv(path: str | Path) -> tuple[list[str], list[dict[str, float]]]:
             if len(line) != len(header):
                 continue
             try:
-                rows.append({h: float(v) for h, v in zip(header, line)})
+                rows.append({h: float(v) if v != "" else math.nan for h, v in zip(header, line)})
             except ValueError:
                 continue
     return header, rows
+
+
+def _write_rows(path: Path, header: list[str], rows: list[dict[str, float]]) -> None:
+    """Rewrite a metrics CSV atomically (a temporary file renamed over it); cells a row lacks
+    are left empty."""
+    tmp = path.with_suffix(".csv.tmp")
+    with open(tmp, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(header)
+        for r in rows:
+            writer.writerow([_format(_intify(h, r.get(h, math.nan))) for h in header])
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
 
 
 class MetricsLogger:
@@ -127,16 +142,7 @@ class MetricsLogger:
         header, rows = read_csv(self.csv_path)
         if not header:
             return
-        keep = [r for r in rows if r["iteration"] <= iteration]
-        tmp = self.csv_path.with_suffix(".csv.tmp")
-        with open(tmp, "w", newline="") as f:
-            writer = csv.writer(f)
-            writer.writerow(header)
-            for r in keep:
-                writer.writerow([_format(_intify(h, r[h])) for h in header])
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, self.csv_path)
+        _write_rows(self.csv_path, header, [r for r in rows if r["iteration"] <= iteration])
         self.header = header
 
     def log(self, row: dict[str, float]) -> None:
@@ -148,9 +154,9 @@ class MetricsLogger:
             self._writer = csv.writer(self._file)
             if new:
                 self._writer.writerow(self.header)
-        missing = set(row) - set(self.header)
-        if missing:
-            raise ValueError(f"metrics columns not in {self.csv_path}'s header: {sorted(missing)[:5]}")
+        missing = [h for h in row if h not in self.header]
+        if missing:  # a run resumed by a newer version: the new columns, empty in the old rows
+            self._extend_header(missing)
         self._writer.writerow([_format(row.get(h, float("nan"))) for h in self.header])
         self._file.flush()
         if self.tb is not None:
@@ -161,6 +167,19 @@ class MetricsLogger:
                     if v is not None and not (isinstance(v, float) and math.isnan(v)):
                         self.tb.add_scalar(f"{group}/{name}", v, step)
 
+    def _extend_header(self, names: list[str]) -> None:
+        self.close_csv()
+        _, rows = read_csv(self.csv_path)
+        self.header = [*self.header, *names]
+        _write_rows(self.csv_path, self.header, rows)
+        self._file = open(self.csv_path, "a", newline="")
+        self._writer = csv.writer(self._file)
+
+    def close_csv(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
     def flush(self) -> None:
         if self._file is not None:
             self._file.flush()
@@ -168,9 +187,7 @@ class MetricsLogger:
             self.tb.flush()
 
     def close(self) -> None:
-        if self._file is not None:
-            self._file.close()
-            self._file = None
+        self.close_csv()
         if self.tb is not None:
             self.tb.close()
             self.tb = None
@@ -199,14 +216,21 @@ def plot_curve(out_dir: str | Path, path: str | Path | None = None) -> Path:
     col = lambda name: np.array([r.get(name, np.nan) for r in rows], float)
     steps = col("env_steps")
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
-    ax1.plot(steps, col("mean_return"), label="mean over robots (last 10 episodes each)")
-    ax1.plot(steps, col("median_return"), label="median over robots", alpha=0.7)
-    ax1.plot(steps, col("episode_return_mean"), label="episodes finished this iteration", alpha=0.4)
+    ax1.plot(steps, col("reference_mean_return"), label="all robots, last 10 episodes each (the reference's figure)")
+    ax1.plot(steps, col("mean_return"), label="robots with episodes so far", alpha=0.6, ls="--")
+    ax1.plot(steps, col("episode_return_mean"), label="episodes finished this iteration", alpha=0.3)
+    ev = col("eval_return")
+    if np.isfinite(ev).any():
+        keep = np.isfinite(ev)
+        ax1.plot(steps[keep], ev[keep], "o-", ms=3, label="periodic evaluation (full episodes, current policy)")
     ax1.set_xlabel("env steps")
     ax1.set_ylabel("episode return")
     ax1.legend(fontsize=8)
     ax1.grid(alpha=0.3)
     ax2.plot(steps, col("mean_episode_length"), label="mean over robots (last 10 episodes each)")
+    el = col("eval_length")
+    if np.isfinite(el).any():
+        ax2.plot(steps[np.isfinite(el)], el[np.isfinite(el)], "o-", ms=3, label="periodic evaluation")
     ax2.set_xlabel("env steps")
     ax2.set_ylabel("episode length")
     ax2.legend(fontsize=8)
@@ -218,10 +242,17 @@ def plot_curve(out_dir: str | Path, path: str | Path | None = None) -> Path:
     return path
 
 
+COMPARABLE = ("reference_mean_return", "eval_return")
+
+
 def plot_comparison(runs: Sequence[str | Path], path: str | Path, labels: Sequence[str] | None = None,
-                    title: str = "") -> Path:
-    """Mean return over robots of several runs against env steps and against wall time (the
-    runs' own ``time_s``: setup and compile excluded, sessions of a resumed run summed)."""
+                    title: str = "", metrics: Sequence[str] = COMPARABLE,
+                    endpoint: tuple[float, float] | None = None) -> Path:
+    """`metrics` of several runs against env steps and against wall time (the runs' own
+    ``time_s``: setup and compile excluded, sessions of a resumed run summed): by default the
+    reference's training figure (solid) and the periodic evaluation (markers), one colour per run.
+    Runs written before a column existed fall back to ``mean_return`` for the reference figure.
+    ``endpoint`` = (env steps, return) marks a published figure on the env-steps panel."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -230,17 +261,28 @@ def plot_comparison(runs: Sequence[str | Path], path: str | Path, labels: Sequen
     labels = list(labels) if labels else [Path(r).name for r in runs]
     if len(labels) != len(runs):
         raise ValueError(f"{len(runs)} runs but {len(labels)} labels")
+    styles = {"reference_mean_return": dict(ls="-"), "eval_return": dict(ls=":", marker="o", ms=3),
+              "mean_return": dict(ls="--")}
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
-    for run, label in zip(runs, labels):
-        _, rows = read_csv(Path(run) / "metrics.csv")
+    for i, (run, label) in enumerate(zip(runs, labels)):
+        header, rows = read_csv(Path(run) / "metrics.csv")
         col = lambda name: np.array([r.get(name, np.nan) for r in rows], float)  # noqa: E731
-        ax1.plot(col("env_steps"), col("mean_return"), label=label)
-        ax2.plot(col("time_s") / 60.0, col("mean_return"), label=label)
+        for name in metrics:
+            source = name if name in header or name != "reference_mean_return" else "mean_return"
+            y = col(source)
+            keep = np.isfinite(y)
+            if not keep.any():
+                continue
+            kw = dict(color=f"C{i}", label=f"{label}: {source}", **styles.get(source, {}))
+            ax1.plot(col("env_steps")[keep], y[keep], **kw)
+            ax2.plot(col("time_s")[keep] / 60.0, y[keep], **kw)
+    if endpoint is not None:
+        ax1.plot([endpoint[0]], [endpoint[1]], "k*", ms=10, label=f"published: {endpoint[1]:g} at {endpoint[0]:.3g} steps")
     ax1.set_xlabel("env steps")
     ax2.set_xlabel("training minutes (iterations only)")
     for ax in (ax1, ax2):
         ax.set_ylabel("mean return over robots")
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
     if title:
         fig.suptitle(title)
@@ -263,6 +305,10 @@ def main(argv: list[str] | None = None) -> int:
     many.add_argument("--out", required=True, help="PNG to write")
     many.add_argument("--labels", nargs="+", default=None)
     many.add_argument("--title", default="")
+    many.add_argument("--metrics", nargs="+", default=list(COMPARABLE),
+                      help="columns to draw (default: the reference's figure and the periodic evaluation)")
+    many.add_argument("--endpoint", nargs=2, type=float, metavar=("STEPS", "RETURN"), default=None,
+                      help="mark a published figure, e.g. 1e8 3550")
     args = p.parse_args(argv)
     runs = [args.out_dir] if args.command == "plot" else args.runs
     missing = [r for r in runs if not (Path(r) / "metrics.csv").is_file()]
@@ -273,7 +319,8 @@ def main(argv: list[str] | None = None) -> int:
         print(plot_curve(args.out_dir))
         return 0
     try:
-        print(plot_comparison(args.runs, args.out, args.labels, args.title))
+        print(plot_comparison(args.runs, args.out, args.labels, args.title, args.metrics,
+                              tuple(args.endpoint) if args.endpoint else None))
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -222,6 +222,8 @@ def collect_rollout(cfg: Config, env, policy: PolicyFns, carry: TrainCarry, axis
             episode_robot=info["episode_robot"],
             episode_return=info["episode_return"],
             episode_length=info["episode_length"],
+            # a spread-phase first episode cut at its shortened limit is not a complete episode
+            phase_cut=info.get("phase_cut", jnp.zeros_like(env_state.truncated)),
             counters=counters,
         )
         return (env_state, obs_stats, key), transition
@@ -253,7 +255,7 @@ def collect_rollout(cfg: Config, env, policy: PolicyFns, carry: TrainCarry, axis
         robot=tr["episode_robot"],
         ret=tr["episode_return"],
         length=tr["episode_length"],
-        done=tr["terminated"] | tr["truncated"],
+        done=(tr["terminated"] | tr["truncated"]) & ~tr["phase_cut"],
         terminated=tr["terminated"],
         counters={name: jnp.sum(v) for name, v in tr["counters"].items()},
     )
@@ -270,8 +272,11 @@ def episode_metrics(episodes, stats: EpisodeStats):
     ret = episodes["ret"].astype(jnp.float32)
     robot_return, robot_length = window_means(stats)
     return dict(
-        # Headline figure: mean over robots of each robot's last-10-episode mean return (robots
-        # with no finished episode yet are left out).
+        # The reference's training figure: per robot the mean raw return of its last 10
+        # completed episodes, averaged over ALL robots; undefined (NaN) until every robot has
+        # completed an episode, so it is never a mean over an easier subset.
+        reference_mean_return=jnp.where(jnp.all(stats.count > 0), jnp.mean(robot_return), jnp.nan),
+        # The same over the robots that have episodes so far (defined from the first episode).
         mean_return=jnp.nanmean(robot_return),
         median_return=jnp.nanmedian(robot_return),
         mean_episode_length=jnp.nanmean(robot_length),
@@ -332,3 +337,39 @@ def make_iteration(cfg: Config, env, model: ActorCritic, axis_name=None, num_sha
         return carry, metrics
 
     return optimizer, policy, init, iteration
+
+
+# --------------------------------------------------------------------------------------------
+# Whole episodes of a policy (evaluation during training and `mmjax.eval`)
+# --------------------------------------------------------------------------------------------
+
+
+def make_episode_fn(act, env):
+    """run(params, obs_stats, robot_idx (N,), key) -> (returns, lengths, done), each (N,): reset
+    env i on robot robot_idx[i], step all envs for the env's episode length in one lax.scan, and
+    keep each env's first episode (whatever the auto-reset after it draws never counts), so every
+    episode runs to its fall or to the full time limit. ``act(params, obs_stats, obs, key) ->
+    actions`` reads the statistics without updating them; rewards are the env's raw rewards.
+    Pure; jit it."""
+    steps = env.config.episode_length
+    probs = jnp.full((env.num_robots,), 1.0 / env.num_robots)
+
+    def run(params, obs_stats, robot_idx, key):
+        reset_key, loop_key = jax.random.split(key)
+        state = env.reset(reset_key, probs, robot_idx=robot_idx)
+        zeros = jnp.zeros((env.num_envs,), jnp.float32)
+
+        def step(carry, k):
+            state, done, ret, length = carry
+            actions = act(params, obs_stats, state.obs, k)
+            state = env.step(state, actions, probs)
+            now = (state.terminated | state.truncated) & ~done
+            ret = jnp.where(now, state.info["episode_return"], ret)
+            length = jnp.where(now, state.info["episode_length"].astype(jnp.float32), length)
+            return (state, done | now, ret, length), None
+
+        init = (state, jnp.zeros((env.num_envs,), bool), zeros, zeros)
+        (_, done, ret, length), _ = jax.lax.scan(step, init, jax.random.split(loop_key, steps))
+        return ret, length, done
+
+    return run

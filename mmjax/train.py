@@ -80,6 +80,8 @@ RESUME_MUTABLE = {
     "train.keep_checkpoints",
     "train.tensorboard",
     "train.progress",
+    "train.eval_every",
+    "train.eval_trials",
 }
 
 DISTRIBUTED_ENV = ("JAX_COORDINATOR_ADDRESS", "JAX_NUM_PROCESSES", "JAX_PROCESS_ID")
@@ -233,6 +235,10 @@ def validate(cfg: Config) -> None:
         problems.append(f"--model.d-model {m.d_model} is not divisible by --model.num-heads {m.num_heads}")
     if t.num_robots < 0:
         problems.append(f"--num-robots must be >= 0 (got {t.num_robots})")
+    if t.eval_every < 0:
+        problems.append(f"--eval-every must be >= 0 (got {t.eval_every})")
+    if t.eval_trials < 1:
+        problems.append(f"--eval-trials must be >= 1 (got {t.eval_trials})")
     problems += _device_problems(cfg)
     if t.robots and not Path(t.robots).is_dir():
         problems.append(f"--robots {t.robots}: no such folder")
@@ -397,6 +403,39 @@ def _progress(total: int, initial: int, enabled: bool):
                 file=sys.stderr, mininterval=1.0)
 
 
+EVAL_COLUMNS = ("eval_return", "eval_length")
+
+
+def make_periodic_eval(cfg: Config, env, model):
+    """evaluate(params, obs_stats) -> {eval_return, eval_length} (device scalars), or None when
+    ``--eval-every`` is 0 or the task has no robots. Every training robot runs ``eval_trials``
+    whole episodes (`mmjax.rollout.make_episode_fn`) on an env of its own over the training
+    template, without spread phases; actions are sampled (dropout on) as in the rollout; the
+    reset noise is the same at every evaluation, so successive figures differ by the policy."""
+    import jax
+    import jax.numpy as jnp
+
+    from mmjax.envs import make_env
+    from mmjax.policy import make_act
+    from mmjax.rollout import make_episode_fn
+
+    if cfg.train.eval_every <= 0 or cfg.train.task == "toy":
+        return None
+    base = getattr(env, "env", env)  # the plain env under the DFS-order augmentation
+    K, R = base.num_robots, cfg.train.eval_trials
+    eval_cfg = dataclasses.replace(base.config, num_envs=K * R, spread_phases=False, max_terrain_resets=None)
+    act = make_act(model, cfg.ppo)
+    run = make_episode_fn(lambda p, s, obs, k: act(p, s, obs, k, False), make_env(base.template, eval_cfg))
+    robot_idx = jnp.repeat(jnp.arange(K, dtype=jnp.int32), R)
+    key = jax.random.fold_in(jax.random.key(cfg.seed), 0xE7A1)
+
+    def evaluate(params, obs_stats):
+        ret, length, _ = run(params, obs_stats, robot_idx, key)
+        return dict(eval_return=jnp.mean(ret.reshape(K, R).mean(axis=1)), eval_length=jnp.mean(length))
+
+    return evaluate
+
+
 def saved_before_fields(cfg: Config, saved: dict) -> Config:
     """cfg with the values a run saved (`saved`, its config.json) before a field existed
     actually used, where they differ from the field's default: one device before --devices, and
@@ -405,6 +444,8 @@ def saved_before_fields(cfg: Config, saved: dict) -> Config:
         cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, devices=1))
     if "ls_iterations" not in saved.get("env", {}):
         cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, ls_iterations=50))
+    if "physics_precision" not in saved.get("env", {}):
+        cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, physics_precision="default"))
     return cfg
 
 
@@ -517,6 +558,12 @@ def run(cfg: Config, *, resume: bool = False, stop_after: int = 0, time_limit_mi
     step = jit_iteration(iteration).lower(carry).compile()
     compile_s = time.time() - t0
     out(f"compiled one training iteration in {compile_s:.1f} s (setup {t0 - t_start:.1f} s)")
+    evaluate = make_periodic_eval(cfg, env, model)
+    if evaluate is not None:
+        t0 = time.time()
+        evaluate = jax.jit(evaluate).lower(carry.train.params, carry.obs_stats).compile()
+        out(f"compiled the periodic evaluation (every {cfg.train.eval_every} iterations, "
+            f"{cfg.train.eval_trials} episode(s) per robot) in {time.time() - t0:.1f} s")
 
     deadline = time.time() + 60 * time_limit_min if time_limit_min > 0 else math.inf
     bar = _progress(num_iterations, start, cfg.train.progress and main_process)
@@ -535,7 +582,8 @@ def run(cfg: Config, *, resume: bool = False, stop_after: int = 0, time_limit_mi
         rates.append(rate)
         row = {"iteration": done, "env_steps": done * ppo.batch_size,
                "time_s": time_before + now - session_t0, "iteration_s": dt, "steps_per_s": rate}
-        row.update(flatten_metrics(metrics, robot_names))
+        # every row has the evaluation's columns, empty where it did not run
+        row.update(flatten_metrics({**{n: np.nan for n in EVAL_COLUMNS}, **metrics}, robot_names))
         logger.log(row)
         last_row = row
         bar.update(1)
@@ -551,6 +599,8 @@ def run(cfg: Config, *, resume: bool = False, stop_after: int = 0, time_limit_mi
     try:
         for it in range(start, end):
             new_carry, metrics = step(carry)  # dispatched asynchronously
+            if evaluate is not None and (it + 1) % cfg.train.eval_every == 0:
+                metrics = dict(metrics, **evaluate(new_carry.train.params, new_carry.obs_stats))
             if pending is not None:
                 write(*pending)  # the previous iteration's metrics, while this one runs
             carry, done, pending = new_carry, it + 1, (it + 1, metrics)

@@ -20,7 +20,7 @@ from mmjax import config as C
 from mmjax import train
 from mmjax.checkpoint import Checkpointer
 from mmjax.metrics import TIMING_COLUMNS, MetricsLogger, read_csv
-from mmjax.rollout import init_episode_stats, update_episode_stats, window_means
+from mmjax.rollout import episode_metrics, init_episode_stats, update_episode_stats, window_means
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -159,6 +159,45 @@ def test_episode_windows_equal_per_episode_processing():
             assert np.isnan(mean_return[r])
 
 
+def test_reference_mean_return_by_hand():
+    """The reference's training figure: per robot the mean raw return of its last 10 completed
+    episodes, averaged over all K robots, and empty (NaN) while any robot has no episode; the
+    figure over the robots that have episodes (`mean_return`) is defined from the first one."""
+    stats = init_episode_stats(3)  # the trainer's window: 10 episodes
+    one = lambda stats, robot, ret: update_episode_stats(  # noqa: E731
+        stats, jnp.asarray([robot]), jnp.asarray([ret], jnp.float32), jnp.asarray([5]), jnp.asarray([True]))
+    for r in range(1, 13):  # robot 0: returns 1 .. 12; its window holds 3 .. 12
+        stats = one(stats, 0, float(r))
+    for r in (10.0, 20.0, 30.0):  # robot 1: three episodes
+        stats = one(stats, 1, r)
+    no_episode = {"done": jnp.zeros((1, 1), bool), "ret": jnp.zeros((1, 1)), "length": jnp.zeros((1, 1)),
+                  "terminated": jnp.zeros((1, 1), bool), "counters": {}}
+    m = episode_metrics(no_episode, stats)
+    assert np.isnan(float(m["reference_mean_return"]))  # robot 2 has no episode yet
+    np.testing.assert_allclose(float(m["mean_return"]), (7.5 + 20.0) / 2)
+    stats = one(stats, 2, 5.0)
+    m = episode_metrics(no_episode, stats)
+    np.testing.assert_allclose(float(m["reference_mean_return"]), (7.5 + 20.0 + 5.0) / 3, rtol=1e-6)
+    np.testing.assert_allclose(float(m["mean_return"]), float(m["reference_mean_return"]))
+
+
+def test_metrics_csv_leaves_unmeasured_cells_empty_and_grows_its_header(tmp_path):
+    """NaN (not measured) is written as an empty cell and read back as NaN; a resumed run whose
+    rows carry new columns extends the old file's header, the old rows empty there."""
+    logger = MetricsLogger(tmp_path, tensorboard=False)
+    logger.log({"iteration": 1, "mean_return": 2.5, "eval_return": float("nan")})
+    logger.close()
+    text = (tmp_path / "metrics.csv").read_text().splitlines()
+    assert text == ["iteration,mean_return,eval_return", "1,2.5,"]
+    logger = MetricsLogger(tmp_path, tensorboard=False)
+    logger.log({"iteration": 2, "mean_return": 3.0, "eval_return": 4.0, "reference_mean_return": 3.5})
+    logger.close()
+    header, rows = read_csv(tmp_path / "metrics.csv")
+    assert header == ["iteration", "mean_return", "eval_return", "reference_mean_return"]
+    assert np.isnan(rows[0]["eval_return"]) and np.isnan(rows[0]["reference_mean_return"])
+    assert (rows[1]["eval_return"], rows[1]["reference_mean_return"]) == (4.0, 3.5)
+
+
 def test_metrics_csv_truncation_drops_rows_after_checkpoint_and_partial_lines(tmp_path):
     log = MetricsLogger(tmp_path, tensorboard=False)
     for i in range(1, 6):
@@ -272,16 +311,29 @@ def test_resume_refuses_changed_run_fields_and_out_reuse(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_real_env_smoke(tmp_path):
-    pytest.importorskip("mmjax.envs.core")
+def test_real_env_smoke_with_spread_phases_and_periodic_evaluation(tmp_path):
+    """The trainer on the real env, with 6-step episodes that cannot end by a fall (fall ratio
+    -1): with spread phases most first episodes hit a shortened limit (``info_phase_cut``) and are
+    not counted as episodes, every other timeout is; the periodic evaluation runs on its own env
+    without spread phases, so its episodes are the full 6 steps at every evaluation."""
     out = tmp_path / "real"
     args = ["--preset", "smoke", "--num-robots", "2", "--envs", "4", "--ppo.rollout-steps", "16",
             "--total-steps", str(4 * 16 * 2), "--ppo.minibatch-size", "32", "--out", str(out),
-            "--progress", "False"]
+            "--progress", "False", "--env.episode-length", "6", "--env.fall-ratio", "-1",
+            "--env.spread-phases", "True", "--eval-every", "1"]
     assert train.main(args) == 0
-    _, rows = read_csv(out / "metrics.csv")
+    header, rows = read_csv(out / "metrics.csv")
     assert [r["iteration"] for r in rows] == [1, 2]
     assert np.isfinite(rows[-1]["loss"])
+    assert {"reference_mean_return", "eval_return", "eval_length"} <= set(header)
+    assert rows[0]["info_phase_cut"] >= 1  # 4 first episodes, each cut with probability 5/6
+    for r in rows:
+        assert r["episodes"] == r["info_timeout"] - r["info_phase_cut"] and r["info_fell"] == 0
+        assert r["eval_length"] == 6.0 and np.isfinite(r["eval_return"])
+    assert rows[1]["info_phase_cut"] == 0  # only first episodes are cut
+    # 16 steps of 4 envs: every env completes at least one full 6-step episode, so both robots have
+    # episodes and the reference's figure is defined
+    assert np.isfinite(rows[1]["reference_mean_return"])
 
 
 def test_runs_saved_before_a_field_resume_with_what_they_used():

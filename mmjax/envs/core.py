@@ -20,14 +20,15 @@ Semantics (`metamorph_reference.md` §1-§5):
   reported truncated (``info['nan_reset']``) and is reset; no NaN reaches obs or reward.
 
 ``info`` holds per-env arrays for this step: ``fell``, ``edge``, ``success``, ``timeout``,
-``nan_reset``, ``terrain_reused`` (bool) and, valid where ``terminated | truncated``,
+``nan_reset``, ``terrain_reused``, ``phase_cut`` (bool) and, valid where ``terminated | truncated``,
 ``episode_return``, ``episode_length``, ``episode_robot``.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Sequence
+import contextlib
+from typing import Literal, Sequence
 
 import flax.struct
 import jax
@@ -72,6 +73,25 @@ class EnvConfig:
     evaluations, and the template passes the equivalence check against C unchanged at 4 or 10
     (BENCHMARKS.md, "Solver line search"). 10 is that much faster and changes nothing measured;
     50 is MuJoCo's setting."""
+
+    spread_phases: bool = False
+    """Start every env at a random point of its first episode's time limit: the first episode
+    of env i may last only ``episode_length - o_i`` steps, o_i ~ Uniform{0, ..., episode_length - 1}.
+    With all envs reset together and short rollouts (40 steps), no episode can reach the time
+    limit for the first episode_length / 40 iterations and the resets then come in waves; with
+    spread phases time-limit episodes arrive from the first iteration on, as they do in a run
+    whose rollouts span several episodes per env. A first episode that hits its shortened limit
+    is reported in ``info['phase_cut']`` and is left out of the episode statistics and the
+    balancing (it is still a truncation for the PPO targets); one that ends by a fall first is a
+    complete episode like any other."""
+
+    physics_precision: Literal["default", "high", "highest"] = "default"
+    """Precision of the float32 matrix products inside the env's physics (MJX's mass matrix,
+    constraint Jacobians and solver): ``jax.default_matmul_precision`` around the env's step and
+    reset. "default" leaves JAX's setting alone, which on NVIDIA GPUs since Ampere runs float32
+    products as TF32 (about 10 mantissa bits); "highest" is full float32, what the CPU computes
+    and the equivalence check verifies. The policy's matmuls are set separately
+    (``ModelConfig.matmul_dtype``)."""
 
     renormalize_reset_quat: bool = True
     """§5.7 / quirk 9. The reference adds the reset noise to the torso quaternion and does not
@@ -127,6 +147,8 @@ class EnvConfig:
             raise ValueError("num_envs, frame_skip and episode_length must be positive")
         if self.ls_iterations < 1:
             raise ValueError(f"ls_iterations must be positive, got {self.ls_iterations}")
+        if self.physics_precision not in ("default", "high", "highest"):
+            raise ValueError(f"physics_precision {self.physics_precision!r}: choose default, high or highest")
 
 
 @flax.struct.dataclass
@@ -155,6 +177,7 @@ class EnvState:
     info: dict
     terrain: jax.Array  # (N, nrow * ncol) physics elevation data of each env; (N, 0) for ft
     episode_return: jax.Array  # (N,) running raw return of the current episode
+    time_limit: jax.Array  # (N,) int32 steps allowed in the current episode (spread_phases)
 
 
 def _where(mask, a, b):
@@ -201,6 +224,10 @@ class Env:
         )
 
     # ------------------------------------------------------------------ pieces
+
+    def _precision(self):
+        p = self.config.physics_precision
+        return contextlib.nullcontext() if p == "default" else jax.default_matmul_precision(p)
 
     def _model(self, k, terrain):
         m = jax.tree.map(lambda x: x[k], self._stacked)
@@ -281,7 +308,11 @@ class Env:
         """All N envs reset, robots drawn from ``robot_probs``; or, with ``robot_idx`` (N,),
         env i on robot ``robot_idx[i]`` (evaluation pins each env to one robot; the PRNG
         stream is the same either way)."""
-        N = self.num_envs
+        with self._precision():
+            return self._reset(key, robot_probs, robot_idx)
+
+    def _reset(self, key, robot_probs, robot_idx) -> EnvState:
+        N, T = self.num_envs, self.config.episode_length
         key, kr, kq, kt = jax.random.split(key, 4)
         if robot_idx is None:
             robot_idx = self._draw(kr, robot_probs, N)
@@ -297,12 +328,20 @@ class Env:
         zf, zi, zb = jnp.zeros((N,), jnp.float32), jnp.zeros((N,), jnp.int32), jnp.zeros((N,), bool)
         info = dict(fell=zb, edge=zb, success=zb, timeout=zb, nan_reset=zb, terrain_reused=zb,
                     episode_return=zf, episode_length=zi, episode_robot=robot_idx)
+        time_limit = jnp.full((N,), T, jnp.int32)
+        if self.config.spread_phases:  # its own key: the other draws stay those of a plain reset
+            time_limit = time_limit - jax.random.randint(jax.random.fold_in(key, 1), (N,), 0, T)
+        info["phase_cut"] = zb
         return EnvState(
             data=data, obs=obs, final_obs=obs, reward=zf, terminated=zb, truncated=zb, robot_idx=robot_idx,
-            step_count=zi, key=key, info=info, terrain=terrain, episode_return=zf,
+            step_count=zi, key=key, info=info, terrain=terrain, episode_return=zf, time_limit=time_limit,
         )
 
     def step(self, state: EnvState, actions, robot_probs) -> EnvState:
+        with self._precision():
+            return self._step(state, actions, robot_probs)
+
+    def _step(self, state: EnvState, actions, robot_probs) -> EnvState:
         cfg, N = self.config, self.num_envs
         k = state.robot_idx
         ctrl = actions_to_ctrl(self._act_map[k], self._act_mask[k], actions)
@@ -336,7 +375,8 @@ class Env:
         fell, edge, success = fell & ~bad, edge & ~bad, success & ~bad
         terminated = fell | edge | success
         step_count = state.step_count + 1
-        timeout = (step_count >= cfg.episode_length) & ~terminated & ~bad
+        timeout = (step_count >= state.time_limit) & ~terminated & ~bad
+        phase_cut = timeout & (state.time_limit < cfg.episode_length)
         truncated = timeout | bad
         done = terminated | truncated
         ret = state.episode_return + reward
@@ -368,12 +408,13 @@ class Env:
 
         info = dict(
             fell=fell, edge=edge, success=success, timeout=timeout, nan_reset=bad, terrain_reused=reused,
-            episode_return=ret, episode_length=step_count, episode_robot=k,
+            phase_cut=phase_cut, episode_return=ret, episode_length=step_count, episode_robot=k,
         )
         return EnvState(
             data=data_next, obs=obs, final_obs=final_obs, reward=reward, terminated=terminated, truncated=truncated,
             robot_idx=new_k, step_count=jnp.where(done, 0, step_count), key=key, info=info, terrain=terrain,
             episode_return=jnp.where(done, 0.0, ret),
+            time_limit=jnp.where(done, cfg.episode_length, state.time_limit),
         )
 
 
