@@ -109,7 +109,8 @@ class Cli:
     """End this session (with a checkpoint) once this many iterations are done in total; 0 = run
     to the end. The schedule still spans the whole run."""
     time_limit_min: float = 0.0
-    """End this session (with a checkpoint) after this many minutes; 0 = no limit."""
+    """End this session (with a checkpoint) once this many minutes have passed since it started
+    (setup and compile included; the iteration running then finishes first); 0 = no limit."""
 
 
 def has_gpu() -> bool:
@@ -565,7 +566,8 @@ def run(cfg: Config, *, resume: bool = False, stop_after: int = 0, time_limit_mi
         out(f"compiled the periodic evaluation (every {cfg.train.eval_every} iterations, "
             f"{cfg.train.eval_trials} episode(s) per robot) in {time.time() - t0:.1f} s")
 
-    deadline = time.time() + 60 * time_limit_min if time_limit_min > 0 else math.inf
+    # from the session's start: on a machine lent for M minutes, setup and compile count too
+    deadline = t_start + 60 * time_limit_min if time_limit_min > 0 else math.inf
     bar = _progress(num_iterations, start, cfg.train.progress and main_process)
     rates: list[float] = []
     last_row: dict = {}
