@@ -14,6 +14,7 @@ of some templates 200-400x slower (BENCHMARKS.md, "CPU: XLA fusion emitters"); c
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import os
 import sys
@@ -76,14 +77,20 @@ def main():
     p.add_argument("--last", type=int, default=10)
     p.add_argument("--envs", type=int, default=64)
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--ls-iterations", type=int, default=None,
+                   help="the solver's line-search iterations (default: MuJoCo's 50; the env uses 10)")
     args = p.parse_args()
     robots = load_robot_dir(args.robots, limit=args.last)[args.first:]
     template = build_template(robots)
+    if args.ls_iterations:
+        opt = template.model.opt.replace(ls_iterations=args.ls_iterations)
+        template = dataclasses.replace(template, model=template.model.replace(opt=opt))
     s = template.summary()
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}, "
           f"{datetime.date.today()}, XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
     print(f"robots {args.first}-{args.last} of {args.robots}: template {s['template_bodies']} bodies, "
-          f"{s['template_dofs']} dofs, {s['contact_pairs']} pairs; {args.envs} envs\n")
+          f"{s['template_dofs']} dofs, {s['contact_pairs']} pairs; {args.envs} envs; line search "
+          f"{int(template.model.opt.ls_iterations)}\n")
     print("| stage | ms per call |\n| --- | --- |")
     for name, ms in profile(template, args.envs, args.repeats):
         print(f"| {name} | {ms:.2f} |")
