@@ -38,6 +38,7 @@ from __future__ import annotations
 import argparse
 import collections
 import datetime
+import faulthandler
 import glob
 import json
 import os
@@ -299,7 +300,8 @@ def table(summary: dict, wall_ms: float, busy_ms: float) -> str:
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--robots", required=True)
-    p.add_argument("--iterations", type=int, default=2, help="traced warm iterations")
+    p.add_argument("--iterations", type=int, default=1, help="traced warm iterations")
+    p.add_argument("--watchdog", type=float, default=240.0, help="print the Python stacks every this-many seconds")
     p.add_argument("--trace-dir", default=None, help="keep the raw trace here (default: a temporary folder)")
     p.add_argument("--json", default=None)
     p.add_argument("--label", default="")
@@ -330,18 +332,30 @@ def main(argv=None):
     print(f"compiled in {compile_s:.1f} s; module {module}, {len(hlo)} HLO instructions", flush=True)
     trace_dir = args.trace_dir or tempfile.mkdtemp(prefix="mmjax_trace_")
     walls = []
+    # If a stage hangs (a call that never ended on a GPU once, cause unknown), the Python stacks
+    # are printed every --watchdog seconds, so the log says where.
+    faulthandler.dump_traceback_later(args.watchdog, repeat=True)
     with timing_lock():  # alone on the device while traced (other benchmark processes wait)
-        carry, _ = jax.block_until_ready(compiled(carry))  # warm-up
         t = time.perf_counter()
+        carry, _ = jax.block_until_ready(compiled(carry))  # warm-up
+        t1 = time.perf_counter()
         carry, _ = jax.block_until_ready(compiled(carry))
-        untraced_s = time.perf_counter() - t
+        untraced_s = time.perf_counter() - t1
+        print(f"warm-up call {t1 - t:.1f} s, untraced call {untraced_s:.2f} s; tracing {args.iterations}", flush=True)
+        t = time.perf_counter()
         with jax.profiler.trace(trace_dir):
             for _ in range(args.iterations):
-                t = time.perf_counter()
+                t1 = time.perf_counter()
                 carry, _ = jax.block_until_ready(compiled(carry))
-                walls.append(time.perf_counter() - t)
+                walls.append(time.perf_counter() - t1)
+            print(f"traced calls {', '.join(f'{w:.2f}' for w in walls)} s; writing the trace", flush=True)
+        print(f"trace written {time.perf_counter() - t:.1f} s after it started", flush=True)
     xplanes = sorted(glob.glob(f"{trace_dir}/**/*.xplane.pb", recursive=True), key=os.path.getmtime)
+    t = time.perf_counter()
     events = device_events(xplanes[-1], module)
+    print(f"{len(events)} device events of {module} read in {time.perf_counter() - t:.1f} s "
+          f"({os.path.getsize(xplanes[-1]) / 2**20:.0f} MiB trace)", flush=True)
+    faulthandler.cancel_dump_traceback_later()
     if not events:
         print(f"no device events of {module} in the trace {xplanes[-1]} (is CUPTI available?)", flush=True)
     summary = summarise(events, hlo, args.iterations)

@@ -19,6 +19,12 @@
 #   train        the default training run on the robots, TIME_MIN minutes
 #   baselines    MetaMorph vs MLP vs GNN vs NM at an equal budget of BUDGET env steps
 #   zeroshot     the trained run on the test robots and the six variant kinds
+#   trace        a jax.profiler trace of one warm default iteration, by phase and op category
+#   precision    the template's float32 error against MuJoCo C at JAX's default matmul precision
+#                (TF32 on NVIDIA GPUs) and at highest (the env's default), first 25 robots
+#   physics      MJX's forward stages timed one by one at the training batch (2048 envs)
+#   parity       the learning-parity runs A/B/C/D (experiments/learning_parity.sh; call again
+#                to resume them)
 # "all" = env scaling model profile train baselines zeroshot (the accelerator sections).
 #
 # Variables: ROBOTS (training robots; default the unimals_100 benchmark files when present, else
@@ -103,6 +109,19 @@ for section in "${sections[@]}"; do
         run "profile_$task" $PY experiments/profile_iteration.py --robots "$ROBOTS" --shapes --tasks "$task" \
           --task-envs 2048 --task-steps 40 --repeats 2 --json "$OUT/profile_$task.json"
       done ;;
+    trace)
+      run trace $PY experiments/profile_trace.py --robots "$ROBOTS" --json "$OUT/trace_f32.json"
+      run trace_bf16 $PY experiments/profile_trace.py --robots "$ROBOTS" --json "$OUT/trace_bf16.json" \
+        -- --model.matmul-dtype bfloat16 ;;
+    precision)
+      for prec in default highest; do
+        run "precision_$prec" $PY -m mmjax.template check "$ROBOTS" --limit 25 --rollout-steps 0 \
+          --ls-iterations 10 --physics-precision "$prec" --json
+      done ;;
+    physics)
+      run physics $PY experiments/profile_physics.py --robots "$ROBOTS" --first 0 --last 100 --envs 2048 \
+        --repeats 3 --ls-iterations 10 ;;
+    parity) ROBOTS="$ROBOTS" OUT="$OUT/parity" run parity bash experiments/learning_parity.sh ;;
     train)
       # shellcheck disable=SC2086
       run train $PY -m mmjax.train --robots "$ROBOTS" --out "$OUT/train_ft" --time-limit-min "$TIME_MIN" \

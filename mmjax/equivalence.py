@@ -29,6 +29,7 @@ Command line: ``python -m mmjax.template check ROBOT_DIR [--limit N] [--json]``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import sys
@@ -270,6 +271,7 @@ def check_template(
     rollout_steps: int = 50,
     solver_tolerance: float | None = SOLVER_TOLERANCE,
     ls_iterations: int | None = None,
+    physics_precision: str = "highest",
     progress: bool = False,
 ) -> list[RobotResult]:
     """Compares every robot of ``template`` with native MuJoCo (see the module docstring).
@@ -278,7 +280,9 @@ def check_template(
     MuJoCo's 1e-8), so that the comparison measures the models, not where two Newton solvers
     with different line searches happen to stop on a stiff contact state. ``ls_iterations``
     caps the template's line-search iterations (None: MuJoCo's 50; MuJoCo C keeps its own),
-    to check that a cap changes nothing."""
+    to check that a cap changes nothing. ``physics_precision`` is the matmul precision of the
+    float32 figures, as the env's ``EnvConfig.physics_precision`` (the float64 run is exact
+    whatever it is)."""
     import jax
     import jax.numpy as jnp
     import mujoco
@@ -336,7 +340,9 @@ def check_template(
 
     qacc64, qpos64, qvel64, cons = run(jnp.float64)
     if float32:
-        with jax.enable_x64(False), warnings.catch_warnings():  # MJX's float32 constants too
+        precision = contextlib.nullcontext() if physics_precision == "default" else \
+            jax.default_matmul_precision(physics_precision)
+        with jax.enable_x64(False), warnings.catch_warnings(), precision:  # MJX's float32 constants too
             warnings.simplefilter("ignore", UserWarning)  # int64 index fields become int32
             qacc32, qpos32, _, _ = run(jnp.float32)
 
@@ -477,6 +483,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--ls-iterations", type=int, default=None,
                    help="cap the template's line-search iterations (MuJoCo's default is 50)")
     p.add_argument("--drop-exclusions", action="store_true", help="the reference's contact rule")
+    p.add_argument("--physics-precision", choices=("default", "high", "highest"), default="highest",
+                   help="matmul precision of the float32 figures (the env's setting; default = JAX's, TF32 on GPUs)")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.add_argument("--max-limbs", type=int, default=12, help="tokens per robot, torso included")
     info = sub.add_parser("info", help="print the template's padding report")
@@ -520,6 +528,7 @@ def _run(args) -> int:
         seed=args.seed,
         frame_skip=args.frame_skip,
         float32=not args.no_float32,
+        physics_precision=args.physics_precision,
         rollout_steps=args.rollout_steps,
         solver_tolerance=args.solver_tolerance,
         ls_iterations=args.ls_iterations,

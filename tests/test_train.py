@@ -340,5 +340,7 @@ def test_runs_saved_before_a_field_resume_with_what_they_used():
     cfg = C.Config()
     old = train.saved_before_fields(cfg, {"train": {}, "env": {}})
     assert old.env.ls_iterations == 50 and old.train.devices == 1  # MuJoCo's line search, one device
-    saved = {"train": {"devices": cfg.train.devices}, "env": {"ls_iterations": cfg.env.ls_iterations}}
+    assert old.env.physics_precision == "default" != cfg.env.physics_precision  # JAX's matmul precision
+    saved = {"train": {"devices": cfg.train.devices},
+             "env": {"ls_iterations": cfg.env.ls_iterations, "physics_precision": cfg.env.physics_precision}}
     assert train.saved_before_fields(cfg, saved) == cfg

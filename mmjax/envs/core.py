@@ -85,13 +85,14 @@ class EnvConfig:
     balancing (it is still a truncation for the PPO targets); one that ends by a fall first is a
     complete episode like any other."""
 
-    physics_precision: Literal["default", "high", "highest"] = "default"
+    physics_precision: Literal["default", "high", "highest"] = "highest"
     """Precision of the float32 matrix products inside the env's physics (MJX's mass matrix,
     constraint Jacobians and solver): ``jax.default_matmul_precision`` around the env's step and
-    reset. "default" leaves JAX's setting alone, which on NVIDIA GPUs since Ampere runs float32
-    products as TF32 (about 10 mantissa bits); "highest" is full float32, what the CPU computes
-    and the equivalence check verifies. The policy's matmuls are set separately
-    (``ModelConfig.matmul_dtype``)."""
+    reset. "highest" (the default) is full float32, what the CPU computes and the equivalence
+    check verifies; "default" leaves JAX's setting alone, which on NVIDIA GPUs since Ampere runs
+    float32 products as TF32 (about 10 mantissa bits) and makes the template's accelerations on
+    the GPU ~30x less accurate than on the CPU (BENCHMARKS.md, "Physics precision on the GPU").
+    The policy's matmuls are set separately (``ModelConfig.matmul_dtype``)."""
 
     renormalize_reset_quat: bool = True
     """§5.7 / quirk 9. The reference adds the reset noise to the torso quaternion and does not

@@ -1,0 +1,46 @@
+#!/usr/bin/env bash
+# The learning-parity experiment (BENCHMARKS.md, "Learning parity"): four runs of the same seed on
+# one GPU, side by side, each to STOP iterations of 81 920 samples (default 35) with the default
+# preset's 1e8-step learning-rate schedule, scored by reference_mean_return and the periodic
+# evaluation:
+#   A  the default preset
+#   B  A with JAX's default matmul precision in the physics (TF32 on NVIDIA GPUs)
+#   C  the reference's batch shape at 256 envs x 320 steps (32 x 2560 is slower still)
+#   D  A with spread episode phases
+#
+#     ROBOTS=../shared/unimals_100/train OUT=runs/parity TIME_MIN=9 bash experiments/learning_parity.sh
+#
+# Calling it again with the same OUT resumes every run that has not reached STOP (a device call
+# of TIME_MIN minutes each time: the runs checkpoint and stop before it ends), then draws
+# OUT/parity.png with `python -m mmjax.metrics compare`.
+set -uo pipefail
+cd "$(dirname "$0")/.."
+ROBOTS=${ROBOTS:-../shared/unimals_100/train}
+OUT=${OUT:-runs/parity}
+STOP=${STOP:-35}
+TIME_MIN=${TIME_MIN:-9}
+EVAL_EVERY=${EVAL_EVERY:-7}
+PY=${PYTHON:-python}
+mkdir -p "$OUT"
+declare -A FLAGS=(
+  [A]=""
+  [B]="--env.physics-precision default"
+  [C]="--envs 256 --ppo.rollout-steps 320"
+  [D]="--env.spread-phases True"
+)
+for name in A B C D; do
+  run="$OUT/$name"
+  if [[ -f $run/config.json ]]; then
+    args=(--resume "$run")
+  else
+    # shellcheck disable=SC2206
+    args=(--preset default --out "$run" --eval-every "$EVAL_EVERY" --eval-trials 2 --keep-checkpoints 1
+          --checkpoint-every 5 ${FLAGS[$name]})
+  fi
+  $PY -m mmjax.train "${args[@]}" --robots "$ROBOTS" --stop-after "$STOP" --time-limit-min "$TIME_MIN" \
+    --progress False > "$OUT/$name.log" 2>&1 &
+done
+wait
+tail -n 3 "$OUT"/?.log
+$PY -m mmjax.metrics compare "$OUT"/A "$OUT"/B "$OUT"/C "$OUT"/D --labels "A default" "B physics TF32" \
+  "C 256x320" "D spread phases" --out "$OUT/parity.png" --title "learning parity, $STOP iterations"
