@@ -43,8 +43,9 @@ from mmjax.train import build_env, for_task  # noqa: E402
 from bench_env import timing_lock  # noqa: E402
 
 
-def _config(robots: str, task: str, n: int, t: int, dtype: str) -> C.Config:
+def _config(robots: str, task: str, n: int, t: int, dtype: str, precision: str = "highest") -> C.Config:
     cfg = for_task(C.default(), task)
+    cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, physics_precision=precision))
     cfg = dataclasses.replace(
         cfg,
         model=dataclasses.replace(cfg.model, matmul_dtype=dtype),
@@ -84,12 +85,12 @@ _ENVS: dict = {}
 _ENVS_LOCK = threading.Lock()
 
 
-def _env_for(robots: str, task: str, n: int, t: int, dtype: str):
+def _env_for(robots: str, task: str, n: int, t: int, dtype: str, precision: str = "highest"):
     """build_env of the config, the env shared by the configs that differ only in the model's
     dtype (building the template is host work that threads do not overlap)."""
     with _ENVS_LOCK:
         if (task, n, t) not in _ENVS:
-            _ENVS[(task, n, t)] = build_env(_config(robots, task, n, t, dtype))
+            _ENVS[(task, n, t)] = build_env(_config(robots, task, n, t, dtype, precision))
     env, cfg, _ = _ENVS[(task, n, t)]
     return env, dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, matmul_dtype=dtype))
 
@@ -102,9 +103,9 @@ class Compiled:
     compile_s: float
 
 
-def programs_for(robots: str, task: str, n: int, t: int, dtype: str, pieces):
+def programs_for(robots: str, task: str, n: int, t: int, dtype: str, pieces, precision: str = "highest"):
     """[(name, fn, args, samples)] of the pieces for one shape; fn is jitted, args its inputs."""
-    env, cfg = _env_for(robots, task, n, t, dtype)
+    env, cfg = _env_for(robots, task, n, t, dtype, precision)
     A = 2 * env.max_limbs
     tag = f"{task} {n}x{t} {dtype}"
     if pieces == ["env"]:  # env only: no model or optimiser needed
@@ -152,6 +153,8 @@ def main():
                    help="envs of the per-task figures (terrains are per env: escape 3.8 MiB each)")
     p.add_argument("--task-steps", type=int, default=20)
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--physics-precision", choices=("default", "high", "highest"), default="highest",
+                   help="the env's physics matmul precision (EnvConfig.physics_precision)")
     p.add_argument("--threads", type=int, default=8)
     p.add_argument("--json", default=None)
     args = p.parse_args()
@@ -169,7 +172,8 @@ def main():
             jobs.append(("ft", n, t, dtype, pieces))
     jobs += [(task, args.task_envs, args.task_steps, "float32", ["env"]) for task in args.tasks]
     with cf.ThreadPoolExecutor(args.threads) as ex:  # the init/reset compiles overlap too
-        progs = [p for ps in ex.map(lambda j: programs_for(args.robots, *j), jobs) for p in ps]
+        progs = [p for ps in ex.map(lambda j: programs_for(args.robots, *j, args.physics_precision), jobs)
+                 for p in ps]
     print(f"built {len(progs)} programs in {time.perf_counter() - t0:.1f} s; compiling in {args.threads} threads",
           flush=True)
 
