@@ -252,6 +252,26 @@ class EnvConfig:
     benchmark robots C never needed more than 10, and the template passes the equivalence check
     against C unchanged with the cap (BENCHMARKS.md, "Solver line search"). 50 is MuJoCo's."""
 
+    spread_phases: bool = False
+    """Start every env at a random point of its first episode's time limit: the first episode
+    of env i may last only ``episode_length - o_i`` steps, o_i ~ Uniform{0, ..., episode_length - 1}.
+    With all envs reset together and short rollouts (40 steps), no episode can reach the time
+    limit for the first episode_length / 40 iterations and the resets then come in waves; with
+    spread phases time-limit episodes arrive from the first iteration on, as they do in a run
+    whose rollouts span several episodes per env. A first episode that hits its shortened limit
+    is reported in ``info['phase_cut']`` and is left out of the episode statistics and the
+    balancing (it is still a truncation for the PPO targets); one that ends by a fall first is a
+    complete episode like any other."""
+
+    physics_precision: Literal["default", "high", "highest"] = "highest"
+    """Precision of the float32 matrix products inside the env's physics (MJX's mass matrix,
+    constraint Jacobians and solver; `mmjax.physics.matmul_precision` around the env's step and
+    reset). "highest" (the default) is full float32, what the CPU computes and the equivalence
+    check verifies; "default" leaves JAX's setting alone, which on NVIDIA GPUs since Ampere runs
+    float32 products as TF32 (about 10 mantissa bits) and makes the template's accelerations on
+    the GPU far less accurate than on the CPU (BENCHMARKS.md, "Physics precision on the GPU").
+    The policy's matmuls are set separately (``ModelConfig.matmul_dtype``)."""
+
     renormalize_reset_quat: bool = True
     """The original adds the reset noise to the torso quaternion and does not renormalise it.
     True: the quaternion is renormalised after the noise."""
@@ -348,6 +368,14 @@ class TrainConfig:
     """Write TensorBoard event files to OUT/tb (needs tensorboardX)."""
     progress: bool = True
     """Show a progress bar with steps/s and the mean return."""
+    eval_every: int = 0
+    """Every this-many iterations, evaluate the current policy (`mmjax.rollout.make_episode_fn`):
+    every training robot for ``eval_trials`` full episodes (to its fall or the time limit, never
+    cut by the rollout's length), actions sampled as in training, statistics frozen; the mean
+    over robots of their mean raw return is the ``eval_return`` column of metrics.csv, in the
+    row of the iteration whose parameters were evaluated. 0 = off."""
+    eval_trials: int = 1
+    """Episodes per robot in each periodic evaluation (different reset noise)."""
     devices: int = 0
     """Data-parallel training over this many devices (`mmjax.parallel`): the envs split evenly,
     one shard per device, gradients and statistics averaged across them; 0 = all devices (of
@@ -372,8 +400,9 @@ class Config:
 
 
 def default() -> Config:
-    """The original hyperparameters with every fix on."""
-    return Config()
+    """The original hyperparameters with every fix on; the current policy is evaluated every 10
+    iterations (`TrainConfig.eval_every`)."""
+    return Config(train=TrainConfig(eval_every=10))
 
 
 def reference() -> Config:
@@ -383,6 +412,7 @@ def reference() -> Config:
         ppo=PPOConfig(num_envs=32, rollout_steps=2560),
         fidelity=FidelityConfig.reference(),
         env=EnvConfig.reference(),
+        train=TrainConfig(eval_every=10),
     )
 
 
@@ -391,6 +421,7 @@ def paper() -> Config:
     return Config(
         model=ModelConfig(num_heads=1, encoder_dropout=0.1),
         ppo=PPOConfig(entropy_coef=0.01),
+        train=TrainConfig(eval_every=10),
     )
 
 
@@ -442,8 +473,9 @@ VARIANTS: dict[str, tuple[str, ...]] = {
 DERIVED_BEFORE = {"env": ("task", "num_envs"), "balance": ("max_episode_length",),
                   "model": ("token_dim", "hfield_dim", "num_robots")}
 # Settings a run saved before they existed took these values, not today's defaults: one device
-# before --devices, MuJoCo's 50 line-search iterations before env.ls_iterations.
-ADDED_LATER = {("train", "devices"): 1, ("env", "ls_iterations"): 50}
+# before --devices, MuJoCo's 50 line-search iterations before env.ls_iterations, JAX's own
+# matmul precision before env.physics_precision.
+ADDED_LATER = {("train", "devices"): 1, ("env", "ls_iterations"): 50, ("env", "physics_precision"): "default"}
 
 
 class ConfigFileError(UserError):

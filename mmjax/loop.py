@@ -24,16 +24,19 @@ from mmjax.checkpoint import Checkpointer
 from mmjax.files import write_json
 from mmjax.finetune import init_from_checkpoint
 from mmjax.metrics import MetricsLogger, flatten_metrics, plot_curve
-from mmjax.run import Run, programs
+from mmjax.run import EVAL_COLUMNS, Run, periodic_eval, programs
 
 
 def train(run: Run, out_dir: Path, *, resume: bool = False, stop_after: int = 0, time_limit_min: float = 0.0,
-          out=print) -> dict:
+          out=print, t_start: float | None = None) -> dict:
     """Train `run` (or continue it from its last checkpoint) in `out_dir` until its last
-    iteration, `stop_after` iterations or `time_limit_min` minutes. Returns this session's
-    summary (also appended to OUT/summary.json)."""
+    iteration, `stop_after` iterations or `time_limit_min` minutes after `t_start` (the
+    session's start; default now). Returns this session's summary (also appended to
+    OUT/summary.json)."""
     cfg, total = run.cfg, run.cfg.ppo.num_iterations
     end = total if stop_after <= 0 else min(stop_after, total)
+    # from the session's start: on a machine lent for M minutes, setup and compile count too
+    deadline = (t_start or time.time()) + 60 * time_limit_min if time_limit_min > 0 else math.inf
     progs = programs(run)
     rec = Recorder(run, out_dir, main=jax.process_index() == 0)
     carry, start = rec.first_carry(progs, resume, out)
@@ -45,13 +48,20 @@ def train(run: Run, out_dir: Path, *, resume: bool = False, stop_after: int = 0,
     step = progs.compile(carry)
     rec.compile_s = time.time() - t0
     out(f"compiled one training iteration in {rec.compile_s:.1f} s")
-    deadline = time.time() + 60 * time_limit_min if time_limit_min > 0 else math.inf
+    evaluate, every = periodic_eval(run), cfg.train.eval_every
+    if evaluate is not None:
+        t0 = time.time()
+        evaluate = jax.jit(evaluate).lower(carry.train.params, carry.obs_stats).compile()
+        out(f"compiled the periodic evaluation (every {every} iterations, {cfg.train.eval_trials} episode(s) "
+            f"per robot) in {time.time() - t0:.1f} s")
     rec.start_session(start, total, resume)
 
     pending, done = None, start  # pending: (iteration, metrics) not yet written
     try:
         for it in range(start, end):
             carry, metrics = step(carry)  # dispatched asynchronously
+            if evaluate is not None and (it + 1) % every == 0:
+                metrics = dict(metrics, **evaluate(carry.train.params, carry.obs_stats))
             if pending is not None:
                 rec.write(*pending)  # the previous iteration's metrics, while this one runs
             done, pending = it + 1, (it + 1, metrics)
@@ -125,7 +135,8 @@ class Recorder:
         self.rates.append(rate)
         row = {"iteration": done, "env_steps": done * self.batch, "time_s": self.time_before + now - self.session_t0,
                "iteration_s": dt, "steps_per_s": rate}
-        row.update(flatten_metrics(metrics, list(self.run.robot_names)))
+        # every row has the evaluation's columns, empty where it did not run
+        row.update(flatten_metrics({**{n: np.nan for n in EVAL_COLUMNS}, **metrics}, list(self.run.robot_names)))
         if self.logger is not None:
             self.logger.log(row)
         self.last_row = row

@@ -13,6 +13,8 @@ This is the one physics path: the envs (`mmjax.envs`), the equivalence check aga
 
 from __future__ import annotations
 
+import contextlib
+
 import jax
 import jax.numpy as jnp
 from mujoco import mjx
@@ -20,6 +22,13 @@ from mujoco import mjx
 from mmjax.template import Template
 
 RESET_NOISE = 0.005  # half-width of the uniform reset noise on every real qpos and qvel entry
+
+
+def matmul_precision(precision: str):
+    """The context the physics runs in: JAX's float32 matmul precision ``precision``
+    ("highest": full float32, as on the CPU; "high"; "default": JAX's own, TF32 on recent
+    NVIDIA GPUs). `mmjax.envs` steps and resets under it, `mmjax.equivalence` checks under it."""
+    return contextlib.nullcontext() if precision == "default" else jax.default_matmul_precision(precision)
 
 
 def prepare(template: Template, *, ls_iterations: int | None = None, tolerance: float | None = None,

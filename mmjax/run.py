@@ -4,8 +4,9 @@ The config holds what the user chose; everything that follows from it and from t
 worked out here and nowhere else: the device layout (D devices, N / D envs and minibatch / D
 samples per device), the env of one device (its robots, task, time limit, DFS augmentation),
 the network's input sizes (`ModelSpec`: token features, heightmap width, number of robots),
-and the compiled programs of one iteration (`Programs`: single device, or data parallel
-through `mmjax.parallel`). ``Run.record`` is the part a run folder keeps as run.json.
+and the programs of one iteration (`Programs`: single device, or data parallel through
+`mmjax.parallel`) and of the periodic evaluation. ``Run.record`` is the part a run folder
+keeps as run.json.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import dataclasses
 from typing import Any, Callable
 
 import jax
+import jax.numpy as jnp
 
 from mmjax import parallel
 from mmjax.config import Config
@@ -23,8 +25,9 @@ from mmjax.envs.toy import HFIELD_DIM as TOY_HFIELD_DIM
 from mmjax.envs.toy import ToyEnv
 from mmjax.errors import UserError
 from mmjax.model import ActorCritic, ModelSpec
+from mmjax.policy import make_act
 from mmjax.ppo import shard_sizes
-from mmjax.rollout import make_iteration
+from mmjax.rollout import make_episode_fn, make_iteration
 from unimals.robot import BUNDLED_TRAIN, load_robot_dir
 
 
@@ -130,3 +133,32 @@ def programs(run: Run) -> Programs:
         place=place,
         compile=lambda c: parallel.jit_iteration(iteration, c, mesh).lower(c).compile(),
     )
+
+
+EVAL_COLUMNS = ("eval_return", "eval_length")
+
+
+def periodic_eval(run: Run) -> Callable | None:
+    """evaluate(params, obs_stats) -> {eval_return, eval_length} (device scalars), or None when
+    ``--eval-every`` is 0 or the task has no robots (toy). Every training robot runs
+    ``eval_trials`` whole episodes (`mmjax.rollout.make_episode_fn`) on an env of its own over
+    the training template, without spread phases; actions are sampled (dropout on) as in the
+    rollout; the reset noise is the same at every evaluation, so successive figures differ by
+    the policy."""
+    cfg = run.cfg
+    if cfg.train.eval_every <= 0 or cfg.train.task == "toy":
+        return None
+    base = getattr(run.env, "env", run.env)  # the plain env under the DFS-order augmentation
+    K, R = base.num_robots, cfg.train.eval_trials
+    eval_cfg = dataclasses.replace(base.config, spread_phases=False, max_terrain_resets=None)
+    act = make_act(ActorCritic(run.model), cfg.ppo)
+    episodes = make_episode_fn(lambda p, s, obs, k: act(p, s, obs, k, False),
+                               make_env(base.template, eval_cfg, base.task, K * R))
+    robot_idx = jnp.repeat(jnp.arange(K, dtype=jnp.int32), R)
+    key = jax.random.fold_in(jax.random.key(cfg.seed), 0xE7A1)
+
+    def evaluate(params, obs_stats):
+        ret, length, _ = episodes(params, obs_stats, robot_idx, key)
+        return dict(eval_return=jnp.mean(ret.reshape(K, R).mean(axis=1)), eval_length=jnp.mean(length))
+
+    return evaluate

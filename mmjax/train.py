@@ -103,6 +103,8 @@ RESUME_MUTABLE = {
     "train.keep_checkpoints",
     "train.tensorboard",
     "train.progress",
+    "train.eval_every",
+    "train.eval_trials",
 }
 
 DISTRIBUTED_ENV = ("JAX_COORDINATOR_ADDRESS", "JAX_NUM_PROCESSES", "JAX_PROCESS_ID")
@@ -130,7 +132,8 @@ class Cli:
     """End this session (with a checkpoint) once this many iterations are done in total; 0 = run
     to the end. The schedule still spans the whole run."""
     time_limit_min: float = 0.0
-    """End this session (with a checkpoint) after this many minutes; 0 = no limit."""
+    """End this session (with a checkpoint) once this many minutes have passed since it started
+    (setup and compile included; the iteration running then finishes first); 0 = no limit."""
 
 
 def has_gpu() -> bool:
@@ -236,6 +239,10 @@ def validate(cfg: Config) -> None:
         problems.append(f"--model.d-model {m.d_model} is not divisible by --model.num-heads {m.num_heads}")
     if t.num_robots < 0:
         problems.append(f"--num-robots must be >= 0 (got {t.num_robots})")
+    if t.eval_every < 0:
+        problems.append(f"--eval-every must be >= 0 (got {t.eval_every})")
+    if t.eval_trials < 1:
+        problems.append(f"--eval-trials must be >= 1 (got {t.eval_trials})")
     if p.num_envs >= 1 and p.minibatch_size >= 1:
         try:
             device_layout(cfg)
@@ -369,7 +376,8 @@ def run(cfg: Config, *, resume: bool = False, stop_after: int = 0, time_limit_mi
     variant = model_variant_summary(the_run)
     if variant:
         out(variant)
-    return train(the_run, out_dir, resume=resume, stop_after=stop_after, time_limit_min=time_limit_min, out=out)
+    return train(the_run, out_dir, resume=resume, stop_after=stop_after, time_limit_min=time_limit_min, out=out,
+                 t_start=t_start)
 
 
 def _device_text(num_devices: int) -> str:

@@ -20,7 +20,7 @@ Semantics (those of the original MetaMorph environments, with the fixes of `EnvC
   reported truncated (``info['nan_reset']``) and is reset; no NaN reaches obs or reward.
 
 ``info`` holds per-env arrays for this step: ``fell``, ``edge``, ``success``, ``timeout``,
-``nan_reset``, ``terrain_reused`` (bool) and, valid where ``terminated | truncated``,
+``nan_reset``, ``terrain_reused``, ``phase_cut`` (bool) and, valid where ``terminated | truncated``,
 ``episode_return``, ``episode_length``, ``episode_robot``.
 """
 
@@ -34,10 +34,10 @@ import jax
 import jax.numpy as jnp
 from mujoco import mjx
 
-from mmjax import physics
-from mmjax.config import TASKS, EnvConfig
 import mmjax.envs.observations as O
 import mmjax.envs.terrain as T
+from mmjax import physics
+from mmjax.config import TASKS, EnvConfig
 from mmjax.errors import UserError
 from mmjax.template import Template, build_template
 
@@ -71,6 +71,7 @@ class EnvState:
     info: dict
     terrain: jax.Array  # (N, nrow * ncol) physics elevation data of each env; (N, 0) for ft
     episode_return: jax.Array  # (N,) running raw return of the current episode
+    time_limit: jax.Array  # (N,) int32 steps allowed in the current episode (spread_phases)
 
 
 def _where(mask, a, b):
@@ -135,6 +136,9 @@ class Env:
 
     # ------------------------------------------------------------------ pieces
 
+    def _precision(self):
+        return physics.matmul_precision(self.config.physics_precision)
+
     def physics_terrain(self, terrain):
         """The per-env elevation data physics reads: the state's, None on flat terrain."""
         return None if self.spec is None else terrain
@@ -183,7 +187,11 @@ class Env:
         """All N envs reset, robots drawn from ``robot_probs``; or, with ``robot_idx`` (N,),
         env i on robot ``robot_idx[i]`` (evaluation pins each env to one robot; the PRNG
         stream is the same either way)."""
-        N = self.num_envs
+        with self._precision():
+            return self._reset(key, robot_probs, robot_idx)
+
+    def _reset(self, key, robot_probs, robot_idx) -> EnvState:
+        N, limit = self.num_envs, self.config.episode_length
         key, kr, kq, kt = jax.random.split(key, 4)
         if robot_idx is None:
             robot_idx = draw_robots(kr, robot_probs, N)
@@ -197,12 +205,20 @@ class Env:
         zf, zi, zb = jnp.zeros((N,), jnp.float32), jnp.zeros((N,), jnp.int32), jnp.zeros((N,), bool)
         info = dict(fell=zb, edge=zb, success=zb, timeout=zb, nan_reset=zb, terrain_reused=zb,
                     episode_return=zf, episode_length=zi, episode_robot=robot_idx)
+        time_limit = jnp.full((N,), limit, jnp.int32)
+        if self.config.spread_phases:  # its own key: the other draws stay those of a plain reset
+            time_limit = time_limit - jax.random.randint(jax.random.fold_in(key, 1), (N,), 0, limit)
+        info["phase_cut"] = zb
         return EnvState(
             data=data, obs=obs, final_obs=obs, reward=zf, terminated=zb, truncated=zb, robot_idx=robot_idx,
-            step_count=zi, key=key, info=info, terrain=terrain, episode_return=zf,
+            step_count=zi, key=key, info=info, terrain=terrain, episode_return=zf, time_limit=time_limit,
         )
 
     def step(self, state: EnvState, actions, robot_probs) -> EnvState:
+        with self._precision():
+            return self._step(state, actions, robot_probs)
+
+    def _step(self, state: EnvState, actions, robot_probs) -> EnvState:
         cfg, N = self.config, self.num_envs
         k = state.robot_idx
         ctrl = physics.actions_to_ctrl(self._act_map[k], self._act_mask[k], actions)
@@ -236,7 +252,8 @@ class Env:
         fell, edge, success = fell & ~bad, edge & ~bad, success & ~bad
         terminated = fell | edge | success
         step_count = state.step_count + 1
-        timeout = (step_count >= cfg.episode_length) & ~terminated & ~bad
+        timeout = (step_count >= state.time_limit) & ~terminated & ~bad
+        phase_cut = timeout & (state.time_limit < cfg.episode_length)
         truncated = timeout | bad
         done = terminated | truncated
         ret = state.episode_return + reward
@@ -265,12 +282,13 @@ class Env:
 
         info = dict(
             fell=fell, edge=edge, success=success, timeout=timeout, nan_reset=bad, terrain_reused=reused,
-            episode_return=ret, episode_length=step_count, episode_robot=k,
+            phase_cut=phase_cut, episode_return=ret, episode_length=step_count, episode_robot=k,
         )
         return EnvState(
             data=data_next, obs=obs, final_obs=final_obs, reward=reward, terminated=terminated, truncated=truncated,
             robot_idx=new_k, step_count=jnp.where(done, 0, step_count), key=key, info=info, terrain=terrain,
             episode_return=jnp.where(done, 0.0, ret),
+            time_limit=jnp.where(done, cfg.episode_length, state.time_limit),
         )
 
 
