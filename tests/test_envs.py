@@ -199,6 +199,109 @@ def test_nan_env_is_reset_and_counted(ft):
     assert np.asarray(s2.step_count[:2]).tolist() == [0, 0]
 
 
+FALL_RATIO = {"ft": 0.5, "vt": 0.3}  # the reference's ENV.STAND_HEIGHT_RATIO per task
+UPSIDE_DOWN = jnp.asarray([0.0, 1.0, 0.0, 0.0])  # 180 degrees about x: limbs up, the torso sphere lowest
+
+
+def _in_flight(state, x, y, z):
+    """Every env's robot upside down with its torso at (x, y, z) (arrays of N), hinges as reset,
+    at rest: in free flight above the ground, so a control step moves the torso by the same dz
+    whatever its height (no contact: the dynamics do not depend on z)."""
+    qpos = state.data.qpos.at[:, 0].set(x).at[:, 1].set(y).at[:, 2].set(z).at[:, 3:7].set(UPSIDE_DOWN)
+    return _replace_data(state, qpos=qpos, qvel=jnp.zeros_like(state.data.qvel))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ["ft", "vt"])
+def test_fall_rule_on_both_sides_of_its_threshold(task, robots, request):
+    """The fall rule of the reference: an episode ends when the torso height above the ground
+    under it, rounded to 3 decimals, is at most ratio x h0 (non-strict), where h0 = z_xml - 0.2
+    (the depth of the robot's lowest point below its torso at rest) and the ratio is 0.5, on
+    variable terrain 0.3. The ground is the floor (z = 1) on flat terrain and the terrain cell
+    under the torso otherwise: here a VT terrain raised to a flat 1.5. Each robot flies
+    upside down (nothing touches) so that after the step its torso is at threshold + d:
+    d = +0.6 mm rounds above (no fall), +0.4 mm rounds to the threshold (a fall, by the rounding
+    and the non-strict comparison), -0.4 mm is below (a fall). Edge termination on VT: |y| >= 19
+    on both sides of both edges."""
+    env, reset, step = request.getfixturevalue(task)
+    n = env.num_envs
+    s = reset(jax.random.PRNGKey(11), HALF)
+    ground = 1.0
+    if task == "vt":
+        ground = 1.5
+        flat = env.spec.to_data(jnp.full((env.spec.nrow, env.spec.ncol), ground))
+        s = s.replace(terrain=jnp.broadcast_to(flat, s.terrain.shape))
+    k = np.asarray(s.robot_idx)
+    h0 = np.array([r.torso_height - 0.2 for r in robots])[k]
+    threshold = FALL_RATIO[task] * h0
+    zeros, actions = jnp.zeros(n), jnp.zeros((n, 24))
+    # the step's dz in flight, measured once (the same at every height)
+    z0 = ground + threshold + 0.05
+    dz = np.asarray(step(_in_flight(s, zeros, zeros, jnp.asarray(z0, jnp.float32)), actions, HALF).data.xpos[:, 1, 2]) - z0
+    assert np.all(np.abs(dz) < 0.01), dz
+    for d in (6e-4, 4e-4, -4e-4):
+        target = ground + threshold + d
+        s2 = step(_in_flight(s, zeros, zeros, jnp.asarray(target - dz, jnp.float32)), actions, HALF)
+        expected = [round(t + d, 3) <= t + 1e-9 for t in threshold]
+        assert np.asarray(s2.info["fell"]).tolist() == expected == [d < 5e-4] * n, (d, threshold)
+        assert np.asarray(s2.terminated).tolist() == expected
+        if d > 5e-4:  # not reset: the torso is where the rule was applied
+            np.testing.assert_allclose(np.asarray(s2.data.xpos[:, 1, 2]), target, atol=2e-5)
+    if task == "vt":
+        high = jnp.full((n,), ground + 1.0, jnp.float32)
+        for y, edge in (([19.001, -18.999], [True, False]), ([18.999, -19.001], [False, True])):
+            s2 = step(_in_flight(s, zeros, jnp.asarray(y), high), actions, HALF)
+            assert np.asarray(s2.info["edge"]).tolist() == edge and np.asarray(s2.terminated).tolist() == edge, y
+
+
+@pytest.mark.slow
+def test_heightmap_reads_gap_depth_outside_the_terrain(vt):
+    """Heightmap cells that fall outside the terrain read the reference's gap depth (-10, the
+    padding of its height array), relative to the ground under the torso (1): -11. A torso in
+    the air near the corridor's back-left corner (x = -3, y = 20) sees the flat start (0) and,
+    behind and to its left, the gap."""
+    env, reset, step = vt
+    s = reset(jax.random.PRNGKey(12), HALF)
+    x, y = -2.55, 19.65
+    s2 = step(_in_flight(s, jnp.full(2, x), jnp.full(2, y), jnp.full(2, 2.0)), jnp.zeros((2, 24)), HALF)
+    hf = np.asarray(s2.final_obs.hfield).reshape(2, len(O.ROW_OFFSETS), len(O.COL_OFFSETS))
+    r0, c0 = (int(v) for v in env.spec.cell(jnp.asarray(x), jnp.asarray(y)))
+    rows = r0 + O.ROW_OFFSETS[:, None]
+    cols = c0 + O.COL_OFFSETS[None, :]
+    outside = (rows < 0) | (rows >= env.spec.nrow) | (cols < 0) | (cols >= env.spec.ncol)
+    assert outside[:, O.COL_OFFSETS < 0].any() and outside[O.ROW_OFFSETS < 0].any()  # behind and to the left
+    assert (~outside).sum() > 500
+    expected = np.where(outside, O.GAP_DEPTH - 1.0, 0.0)
+    for e in range(2):
+        np.testing.assert_array_equal(hf[e], expected)
+
+
+def test_static_token_features_against_native(robots, ft):
+    """The static token features of every limb of every robot (body_pos, body_ipos, body_iquat,
+    geom_quat, body_mass, body_shape = geom size) equal the robot's own MJCF compiled by MuJoCo
+    (body b = token b - 1's limb, geom b its geom): inertial frames and capsule orientations
+    included, which the hand-checked biped tokens do not cover."""
+    env, reset, _ = ft
+    s = reset(jax.random.PRNGKey(0), HALF)
+    tokens, k = np.asarray(s.obs.tokens), np.asarray(s.robot_idx)
+    sl = TOKEN_SLICES
+    for r, robot in enumerate(robots):
+        native = mujoco.MjModel.from_xml_string(native_mjcf(robot, ground_z=1.0))
+        n = int(np.nonzero(k == r)[0][0])
+        for t in range(len(robot.limbs)):
+            b = g = t + 1  # native ids: world body and floor geom first, then the limbs in order
+            got = lambda name: tokens[n, t, sl[name]]  # noqa: E731
+            np.testing.assert_allclose(got("body_pos"), native.body_pos[b], atol=1e-6)
+            np.testing.assert_allclose(got("body_ipos"), native.body_ipos[b], atol=1e-6)
+            np.testing.assert_allclose(got("body_iquat"), native.body_iquat[b], atol=1e-6)
+            np.testing.assert_allclose(got("geom_quat"), native.geom_quat[g], atol=1e-6)
+            np.testing.assert_allclose(got("body_mass"), native.body_mass[b:b + 1], rtol=1e-6)
+            np.testing.assert_allclose(got("body_shape"), native.geom_size[g, :2], atol=1e-6)
+        capsules = native.geom_type[1:] == mujoco.mjtGeom.mjGEOM_CAPSULE
+        assert np.abs(native.geom_quat[1:][capsules] - [1, 0, 0, 0]).max() > 0.1  # rotated capsules seen
+        assert np.abs(native.body_ipos[2:]).max() > 0.05  # inertial frames off the body origins
+
+
 # ----------------------------------------------------------------------------- VT
 
 
@@ -305,8 +408,6 @@ def test_obstacle_terrain_statistics(cylinders):
             for j in np.nonzero(ok)[0]:
                 if i < j:  # footprints never overlap
                     assert not (abs(pr[i] - pr[j]) < pw[i] + pw[j] and abs(pc[i] - pc[j]) < pl[i] + pl[j])
-        x = pc[ok] / 10 - 3
-        assert (x - pl[ok] / 10 >= 3 - 1e-6).all() and (x + pl[ok] / 10 <= 97 - 3 + 1e-6).all()
         H = Hs[e]
         assert set(np.unique(H)) == {1.0, 3.0}
         w = spec.wall
@@ -319,6 +420,13 @@ def test_obstacle_terrain_statistics(cylinders):
             assert set(pw[ok]) <= set(T.OBS_BOX_HALF) and set(pl[ok]) <= set(T.OBS_BOX_HALF)
             expect = (4 * pw[ok] * pl[ok]).sum()
         assert abs(area - expect) / expect < 0.05
+    # Centre columns in [10 l + 60, 1000 - 10 l - 60) of the occupancy grid (l the half-length in
+    # m), x = col / 10 - 3: every obstacle lies in x in [3, 90.9], 3 m clear of the flat start and
+    # 6 m of the far wall. From both sides: ~3200 obstacles of 64 courses reach both bounds.
+    _, pc, _, pl, _, ok = (np.asarray(x) for x in jax.vmap(lambda k: T.obstacle_layout(k, cylinders))(
+        jax.random.split(jax.random.PRNGKey(2), 64)))
+    x, half = pc[ok] / 10 - 3, pl[ok] / 10
+    assert 3 - 1e-6 <= (x - half).min() < 3.25 and 90.65 < (x + half).max() <= 90.9 + 1e-6
 
 
 def test_bowl_terrain_statistics():

@@ -4,12 +4,14 @@ its training state), `mmjax.eval` (pinned robots, first episodes, bootstrap CI),
 `mmjax.analysis` (stable rank, position similarity, attention over an episode) and
 `mmjax.render` (a frame that is not blank, grid tiles that show their robots). CPU and tiny: one
 source checkpoint per module from a one-iteration toy-task run whose model has the real env's
-token layout (12 x 52), so its policy also drives the MJX env of the hand robots; one MJX compile
-(the evaluator's)."""
+token layout (12 x 52), so its policy also drives the MJX env of the hand robots; MJX compiles:
+two evaluators (deterministic, with and without reset noise), a stochastic one and one
+trajectory recorder."""
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import subprocess
@@ -21,7 +23,8 @@ import numpy as np
 import pytest
 
 from mmjax import analysis, train
-from mmjax.eval import EvalError, Evaluator, bootstrap_ci, load_robots_for, make_eval_env
+from mmjax import eval as ev
+from mmjax.eval import EvalError, EvalResult, Evaluator, bootstrap_ci, load_robots_for, make_eval_env, rollout_trajectory
 from mmjax.finetune import init_from_checkpoint, named_leaves
 from mmjax.policy import PolicyError, load_policy, resolve_checkpoint
 from mmjax.render import tile
@@ -154,8 +157,6 @@ def test_robots_larger_than_the_model_are_refused(policy, capsys):
         policy.config, model=dataclasses.replace(policy.config.model, max_limbs=3)))
     with pytest.raises(EvalError, match="more limbs .* than the model's max_limbs = 3"):
         load_robots_for(small, HAND_ROBOTS)
-    from mmjax import eval as ev
-
     assert ev.main(["--run", str(HERE / "no_such_run"), "--robots", str(HAND_ROBOTS)]) == 2
     assert "neither a training run folder" in capsys.readouterr().err
 
@@ -174,14 +175,106 @@ def test_evaluation_is_deterministic_and_pins_robots(policy):
     np.testing.assert_array_equal(a.lengths, b.lengths)
     assert a.robots == ("biped", "chain") and a.returns.shape == (2, 2)
     assert np.all((a.lengths >= 1) & (a.lengths <= 6)) and np.all(np.isfinite(a.returns))
-    # the two trials of a robot differ only in their reset noise; robots differ
-    assert not np.array_equal(a.returns[0], a.returns[1])
+    # the two trials of each robot differ (only in their reset noise), and the robots differ
+    assert np.all(a.returns[:, 0] != a.returns[:, 1]), a.returns
+    assert a.returns[0].mean() != a.returns[1].mean()
     s = a.summary()
     assert s["return_ci_low"] <= s["return_mean"] <= s["return_ci_high"] and s["robots"] == 2
     # more (robot, trial) pairs than envs: several batches of the same compiled program
     c = evaluator(trials=3, seed=1)
     assert c.returns.shape == (2, 3) and np.all(np.isfinite(c.returns))
     assert [r["robot"] for r in c.per_robot()] == ["biped", "chain"]
+
+
+def _with_env(policy, **env_fields):
+    """The policy with its run's env settings changed."""
+    cfg = policy.config
+    return dataclasses.replace(policy, config=dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, **env_fields)))
+
+
+@pytest.fixture(scope="module")
+def still(policy):
+    """(policy, env, deterministic evaluator) on the hand robots, 4 envs, 20-step episodes, where
+    every episode starts at rest (no reset noise) and ends by a fall once the torso is at its
+    standing height h0 (fall ratio 1: landing from the 0.2 m spawn gap ends most episodes
+    before the time limit)."""
+    p = _with_env(policy, reset_noise=0.0, fall_ratio=1.0)
+    env = make_eval_env(p, load_robots_for(p, HAND_ROBOTS), "ft", num_envs=4, episode_length=20)
+    return p, env, Evaluator(p, env)
+
+
+@pytest.mark.slow
+def test_reported_return_is_the_sum_of_the_first_episodes_raw_rewards(still):
+    """An evaluation episode's return is the sum of the env's raw rewards over that episode and
+    its length the number of its steps: step by step in `rollout_trajectory` (every step's
+    reward recorded until the first episode ends) against the evaluator's report (the env's
+    running return at the episode's end). Without reset noise and with the mean action both
+    replay the same episodes, whatever their keys; the episodes that end before the time
+    limit check that nothing after the first episode counts."""
+    p, env, evaluator = still
+    res = evaluator(trials=2, seed=0)
+    np.testing.assert_array_equal(res.returns[:, 0], res.returns[:, 1])  # deterministic, no noise: equal trials
+    traj = rollout_trajectory(p, env, [0, 0, 1, 1], steps=20, seed=3)
+    alive = traj["alive"][:-1]  # (T, N): step t belongs to the first episode
+    assert not np.any(traj["reward"][~alive])
+    np.testing.assert_allclose(res.returns.reshape(-1), traj["reward"].sum(0), rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(res.lengths.reshape(-1), alive.sum(0))
+    assert np.any(res.lengths < 20) and np.all(np.abs(res.returns) > 1e-3), (res.lengths, res.returns)
+
+
+@pytest.mark.slow
+def test_stochastic_evaluation_samples_actions(still):
+    """--stochastic samples actions: without reset noise the deterministic trials of a robot
+    are equal (see above), the stochastic ones differ from each other and from them; the same
+    seed repeats them, another seed does not."""
+    p, env, deterministic = still
+    det = deterministic(trials=2, seed=0)
+    evaluator = Evaluator(p, env, deterministic=False)
+    a, b, c = evaluator(trials=2, seed=0), evaluator(trials=2, seed=0), evaluator(trials=2, seed=1)
+    assert not a.deterministic and not a.summary()["deterministic"]
+    np.testing.assert_array_equal(a.returns, b.returns)
+    assert np.all(a.returns[:, 0] != a.returns[:, 1]), a.returns
+    assert np.all(a.returns != det.returns) and np.all(a.returns != c.returns), (a.returns, c.returns)
+
+
+def test_confidence_interval_is_over_robot_means():
+    """The summary's interval bootstraps the K per-robot mean returns (robots are the sample),
+    not the K x R trials: three robots with means 0, 10, 20 and trials spread by 0.1 give a wide
+    interval over robots, where one over the 120 trials would be 10x narrower."""
+    rng = np.random.default_rng(0)
+    returns = np.array([0.0, 10.0, 20.0])[:, None] + rng.normal(0.0, 0.1, (3, 40))
+    res = EvalResult(robots=("a", "b", "c"), returns=returns, lengths=np.ones((3, 40)), task="ft",
+                     deterministic=True, seed=0, policy="run@1", episode_length=1)
+    s = res.summary()
+    mean, lo, hi = bootstrap_ci(returns.mean(axis=1), seed=0)
+    assert (s["return_mean"], s["return_ci_low"], s["return_ci_high"]) == (mean, lo, hi)
+    _, lo_trials, hi_trials = bootstrap_ci(returns.reshape(-1), seed=0)
+    assert hi - lo > 10 * (hi_trials - lo_trials), (lo, hi, lo_trials, hi_trials)
+    assert lo < 5.0 and hi > 15.0
+
+
+@pytest.fixture(scope="module")
+def hfield_run(tmp_path_factory) -> Path:
+    """A toy-task run whose model takes a 6-number heightmap."""
+    out = tmp_path_factory.mktemp("eval_hfield") / "run"
+    args = toy_args(out) + ["--model.ext-mix", "late", "--model.hfield-dim", "6", "--model.ext-hidden-dims", "8"]
+    assert train.main(args) == 0
+    return out
+
+
+def test_eval_command_bad_inputs_end_in_one_line_errors(source_run, hfield_run, capsys):
+    robots = ["--robots", str(HAND_ROBOTS)]
+    cases = [
+        (["--run", str(source_run), *robots, "--task", "moon"], "--task 'moon': choose one of"),
+        (["--run", str(source_run), *robots, "--trials", "0"], "--trials must be >= 1"),
+        (["--run", str(hfield_run), *robots, "--task", "vt"], "(52 token features, heightmap 1410) do not match the model's (52, 6)"),
+        (["--run", str(hfield_run), *robots, "--task", "ft"], "was trained with a heightmap input"),
+    ]
+    for args, message in cases:
+        assert ev.main(args) == 2, args
+        out, err = capsys.readouterr()
+        assert err.startswith("error: ") and message in err, err
+        assert err.count("\n") == 1 and "Traceback" not in err and not out, err
 
 
 # ----------------------------------------------------------------------------- fine-tuning
@@ -279,16 +372,34 @@ write_video(frames, sys.argv[3], fps=10)
 """
 
 
+@functools.lru_cache(maxsize=1)
+def _gl_backend() -> str | None:
+    """MUJOCO_GL if set, else the first headless backend that works here (egl, then osmesa)."""
+    from unimals.show import probe_backend
+
+    return os.environ.get("MUJOCO_GL") or probe_backend()
+
+
 def _run_render_script(script: str, *args) -> None:
-    """Run a rendering script in a fresh interpreter (the GL backend is fixed at mujoco's import);
-    skip where no headless OpenGL backend works."""
-    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    env.setdefault("MUJOCO_GL", "egl")
-    env.setdefault("PYOPENGL_PLATFORM", env["MUJOCO_GL"])
+    """Run a rendering script in a fresh interpreter (the GL backend is fixed at mujoco's import)
+    with a headless backend that works here. Where none does the test is skipped, unless
+    MMJAX_REQUIRE_GL is set (`.ci/run` sets it once it has a working backend, so on CI a broken
+    renderer fails instead of skipping)."""
+
+    def unavailable(why: str):
+        if os.environ.get("MMJAX_REQUIRE_GL"):
+            pytest.fail(f"MMJAX_REQUIRE_GL is set but rendering failed: {why}")
+        pytest.skip(f"no headless OpenGL backend here: {why}")
+
+    backend = _gl_backend()
+    if backend is None:
+        unavailable("neither MUJOCO_GL=egl nor osmesa can make a context (apt-get install libegl1 libgl1-mesa-dri, or libosmesa6)")
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""), MUJOCO_GL=backend)
+    env.setdefault("PYOPENGL_PLATFORM", backend)
     p = subprocess.run([sys.executable, "-c", script, *map(str, args)], env=env, capture_output=True, text=True,
                        timeout=300)
-    if p.returncode == 3 or (p.returncode != 0 and "OpenGL" in p.stderr + p.stdout):
-        pytest.skip(f"no headless OpenGL backend here: {(p.stdout + p.stderr).strip()[-300:]}")
+    if p.returncode == 3:
+        unavailable((p.stdout + p.stderr).strip()[-300:])
     assert p.returncode == 0, p.stderr[-2000:]
 
 

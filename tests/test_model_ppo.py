@@ -268,29 +268,80 @@ def test_padded_tokens_change_no_real_output(task):
             assert float(jnp.max(jnp.where(mask[:, None, None, :], w, 0.0))) == 0.0
 
 
+BF16_UNIT_ROUNDOFF = 2.0**-8  # bfloat16 keeps 8 significant bits: rounding error <= 2^-8 relative
+
+
 def test_bfloat16_matmuls_close_to_float32():
+    """bf16 matmul operands (float32 accumulation and everything else float32) change the
+    network's outputs by what rounding the operands to bf16's 8-bit significand does: the RMS
+    error relative to the RMS output is below one bf16 unit roundoff u = 2^-8 (measured 0.10 u
+    on the mean actions, 0.17 u on the values: rounding errors of the successive matmuls
+    partly cancel) and above u / 32, so the bf16 path is really taken (float32 operands give 0,
+    float16's 11-bit significand 8x less: 0.014 u and 0.023 u). The outputs are ~0.01-0.2
+    (decoder init 0.01), so an absolute tolerance would say nothing."""
     cfg = dataclasses.replace(SMALL, num_layers=1)
-    tokens, mask, _ = _tokens_and_masks(cfg, jax.random.key(1))
+    tokens, mask, _ = _tokens_and_masks(cfg, jax.random.key(1), real_tokens=tuple(range(2, 7)) * 12)
     params = init_params(ActorCritic(cfg), jax.random.key(0))
     f32 = apply_model(ActorCritic(cfg), params, tokens, mask)
     bf16 = apply_model(ActorCritic(dataclasses.replace(cfg, matmul_dtype="bfloat16")), params, tokens, mask)
-    assert bf16[0].dtype == jnp.float32
-    np.testing.assert_allclose(bf16[0], f32[0], atol=2e-2)
-    np.testing.assert_allclose(bf16[2], f32[2], atol=2e-2)
+    assert bf16[0].dtype == jnp.float32 and bf16[2].dtype == jnp.float32
+    real_slots = np.repeat(~np.asarray(mask), 2, axis=1)
+    rms = lambda x: float(np.sqrt(np.mean(np.square(x))))  # noqa: E731
+    for name, a, b in (("mean action", bf16[0][real_slots], f32[0][real_slots]), ("value", bf16[2], f32[2])):
+        a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+        err = rms(a - b) / rms(b)
+        assert BF16_UNIT_ROUNDOFF / 32 < err < BF16_UNIT_ROUNDOFF, (name, err / BF16_UNIT_ROUNDOFF)
+
+
+def _init_rule(name: str, fan_in: int | None, cfg) -> tuple[str, float]:
+    """(distribution, bound / std / value) of a parameter by the reference's initialisation
+    table: U(+-b), N(0, std) or a constant. `fan_in`: the input width of the parameter's layer."""
+    if name.endswith("embed/kernel"):
+        return "uniform", cfg.embed_init
+    if name.endswith("embed/bias"):
+        return "uniform", 1 / math.sqrt(cfg.token_dim)
+    if name.endswith("pos_embedding"):
+        return "normal", 1.0
+    if name.endswith("in_proj/kernel"):  # Xavier-uniform on the stacked (d, 3d) q, k, v matrix
+        return "uniform", math.sqrt(6 / (cfg.d_model + 3 * cfg.d_model))
+    if name.endswith(("in_proj/bias", "out_proj/bias", "decoder_out/bias")) or ("/norm" in name and name.endswith("bias")):
+        return "constant", 0.0
+    if "/norm" in name and name.endswith("scale"):
+        return "constant", 1.0
+    if name.endswith("decoder_out/kernel"):
+        return "uniform", cfg.decoder_init
+    # PyTorch's Linear default, weight and bias: out-projection, FFN, heightmap encoder, hidden decoder
+    if name.endswith(("kernel", "bias")):
+        return "uniform", 1 / math.sqrt(fan_in)
+    raise AssertionError(f"no initialisation rule for {name}")
 
 
 def test_initialisation_matches_pytorch_semantics():
-    params = init_params(ActorCritic(SMALL), jax.random.key(0))["params"]["actor"]
-    d = SMALL.d_model
-    assert float(jnp.max(jnp.abs(params["embed"]["kernel"]))) <= 0.1
-    assert float(jnp.max(jnp.abs(params["embed"]["bias"]))) <= 1 / math.sqrt(52)
-    attn = params["layer_0"]["self_attn"]
-    assert float(jnp.max(jnp.abs(attn["in_proj"]["kernel"]))) <= math.sqrt(6 / (4 * d))
-    assert float(jnp.max(jnp.abs(attn["in_proj"]["bias"]))) == 0.0
-    assert float(jnp.max(jnp.abs(attn["out_proj"]["bias"]))) == 0.0
-    assert float(jnp.max(jnp.abs(params["layer_0"]["linear2"]["kernel"]))) <= 1 / math.sqrt(SMALL.ffn_dim)
-    assert float(jnp.max(jnp.abs(params["decoder_out"]["kernel"]))) <= 0.01
-    assert 0.7 < float(jnp.std(params["pos_embedding"])) < 1.3
+    """Every parameter of both networks (obstacle heads: heightmap encoder and hidden decoder
+    layers included) against the reference's initialisation table, from both sides: a U(+-b)
+    draw stays within b and reaches near it (the largest of n draws is above b (1 - 8/n)),
+    with the uniform's standard deviation b / sqrt(3) (within 4 standard errors, 1.8 / sqrt(n)
+    relative); N(0, 1) has mean 0 and std 1; constants are exact. So a bound that is too small,
+    Flax's default (LeCun normal: std 1/sqrt(fan_in), sqrt(3) larger) or a missing zero fail."""
+    from mmjax.finetune import named_leaves
+
+    cfg = model_for_task(dataclasses.replace(SMALL, hfield_dim=20), "obstacle")
+    leaves = named_leaves(init_params(ActorCritic(cfg), jax.random.key(0)))
+    fan_in = {name.rsplit("/", 1)[0]: x.shape[0] for name, x in leaves.items() if name.endswith("kernel")}
+    for name, x in leaves.items():
+        x = np.asarray(x, np.float64).reshape(-1)
+        n = x.size
+        kind, b = _init_rule(name, fan_in.get(name.rsplit("/", 1)[0]), cfg)
+        if kind == "constant":
+            assert np.all(x == b), name
+        elif kind == "normal":
+            assert abs(x.mean()) < 4 * b / math.sqrt(n), name
+            assert abs(x.std() / b - 1) < 4 / math.sqrt(2 * n), (name, x.std())
+        else:
+            assert np.abs(x).max() <= b, (name, np.abs(x).max(), b)
+            assert np.abs(x).max() >= b * (1 - 8 / n), (name, np.abs(x).max(), b)
+            assert abs(x.std() / (b / math.sqrt(3)) - 1) < 1.8 / math.sqrt(n), (name, x.std(), b / math.sqrt(3))
+    assert len(leaves) > 60 and {n.split("/")[1] for n in leaves} == {"actor", "critic"}
 
 
 def test_parameter_counts_equal_reference():

@@ -171,6 +171,95 @@ print("RESULTS " + json.dumps(res))
 '''
 
 
+# The trainer's iteration on the real MJX env, 4 devices against 1 device with the same global
+# batch of N envs. A 4-device run differs from a 1-device run only in its PRNG streams (each
+# shard folds the key with its index) and its minibatch draws (within shards). Both are taken
+# out here, so the math says the two runs must agree: the env is the real one (biped and chain
+# on flat ground) but pinned (env i of the N to robot i K / N, in blocks, so the shards see
+# different robots), without reset noise or episode ends and stepped with zero control whatever
+# the policy samples, so what it observes and is rewarded depends on neither keys nor actions;
+# each epoch is one minibatch of the whole batch (the permutation only reorders it); and only
+# the critic trains (`--finetune.trainable critic`: its loss does not involve the sampled
+# actions, and the gradient-norm clip sees the critic's gradients only), without dropout or the
+# KL stop. Then the observation normaliser, the reward scaler, every observation and reward and
+# the critic's parameters (its gradients averaged over devices, clipped, Adam) must be those of
+# the 1-device run.
+MJX_CHECKS = r"""
+import dataclasses, json, sys
+import jax, jax.numpy as jnp, numpy as np
+from mmjax import config as C, parallel
+from mmjax.envs import EnvConfig, make_env
+from mmjax.finetune import named_leaves
+from mmjax.model import ActorCritic
+from mmjax.rollout import make_iteration
+from unimals.robot import load_robot_dir
+
+D, N, T, ITERATIONS = 4, 8, 4, 2
+robots = load_robot_dir(sys.argv[1])
+assert jax.device_count() == D
+
+
+class Pinned:
+    def __init__(self, env, shards):
+        self.env, self.shards = env, shards
+        for name in ("num_envs", "num_robots", "max_limbs", "token_dim", "hfield_dim"):
+            setattr(self, name, getattr(env, name))
+
+    def reset(self, key, robot_probs):
+        first = 0 if self.shards == 1 else jax.lax.axis_index(parallel.AXIS) * self.num_envs
+        idx = (first + jnp.arange(self.num_envs)) * self.num_robots // (self.num_envs * self.shards)
+        return self.env.reset(key, robot_probs, robot_idx=idx)
+
+    def step(self, state, actions, robot_probs):
+        return self.env.step(state, jnp.zeros_like(actions), robot_probs)
+
+
+env_cfg = EnvConfig(task="ft", num_envs=N, reset_noise=0.0, fall_ratio=-1.0)
+full = make_env(robots, env_cfg)
+model_cfg = C.ModelConfig(d_model=16, num_layers=1, num_heads=2, ffn_dim=32, max_limbs=full.max_limbs,
+                          embed_dropout=0.0, hfield_dim=0, num_robots=full.num_robots)
+cfg = C.Config(
+    model=model_cfg,
+    ppo=C.PPOConfig(num_envs=N, rollout_steps=T, total_env_steps=N * T * ITERATIONS, epochs=2, minibatch_size=N * T,
+                    kl_early_stop=None, warmup_iters=0),
+    balance=C.BalanceConfig(warmup_iters=1, seed_episodes=1),
+    finetune=C.FinetuneConfig(trainable=("critic",)),
+    env=env_cfg,
+)
+model = ActorCritic(cfg.model)
+mesh = parallel.make_mesh(D)
+shard = Pinned(make_env(robots, dataclasses.replace(env_cfg, num_envs=N // D)), D)
+_, _, init4, iteration4 = parallel.make_parallel_iteration(cfg, shard, model, D, mesh)
+carry4 = parallel.place(jax.jit(lambda: init4(jax.random.key(0)))(), mesh)  # as the trainer does
+step4 = parallel.jit_iteration(iteration4, carry4, mesh)
+_, _, init1, iteration1 = make_iteration(cfg, Pinned(full, 1), model)
+carry1 = jax.jit(init1)(jax.random.key(1))  # another key: the keys must not matter
+step1 = jax.jit(iteration1)
+start = named_leaves(carry1.train.params)
+names = ("value_loss", "return_mean", "explained_variance", "step_reward_mean", "entropy", "episodes")
+rows = []
+for _ in range(ITERATIONS):
+    carry4, m4 = step4(carry4)
+    carry1, m1 = step1(carry1)
+    rows.append({k: [float(m4[k]), float(m1[k])] for k in names})
+global_order = lambda x: np.asarray(x).reshape((-1,) + np.shape(x)[2:])  # (D, N / D, ...) -> (N, ...)
+diff = lambda a, b: float(np.max(np.abs(np.asarray(a, np.float64) - np.asarray(b, np.float64)), initial=0.0))
+res = {"rows": rows}
+res["tokens"] = diff(global_order(carry4.env.obs.tokens), carry1.env.obs.tokens)
+res["tokens_scale"] = float(np.abs(np.asarray(carry1.env.obs.tokens)).max())
+res["robots"] = [global_order(carry4.env.robot_idx).tolist(), np.asarray(carry1.env.robot_idx).tolist()]
+res["returns"] = diff(global_order(carry4.reward_scaler.returns), carry1.reward_scaler.returns)
+res["obs_stats"] = {f: diff(getattr(carry4.obs_stats, f), getattr(carry1.obs_stats, f)) for f in ("mean", "var", "count")}
+res["reward_stats"] = diff(jax.tree_util.tree_leaves(carry4.reward_scaler.stats), jax.tree_util.tree_leaves(carry1.reward_scaler.stats))
+p4, p1 = named_leaves(carry4.train.params), named_leaves(carry1.train.params)
+critic = [k for k in p1 if "/critic/" in k]
+res["critic_moved"] = max(diff(p1[k], start[k]) for k in critic)
+res["critic_diff"] = max(diff(p4[k], p1[k]) for k in critic)
+res["actor_moved"] = max(diff(p1[k], start[k]) for k in p1 if "/actor/" in k)
+res["actor_diff"] = max(diff(p4[k], p1[k]) for k in p1 if "/actor/" in k)
+print("RESULTS " + json.dumps(res))
+"""
+
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
     out = tmp_path_factory.mktemp("multidevice")
@@ -229,3 +318,33 @@ def test_bad_device_counts_are_refused(results, capsys):
 
     assert train.main(["--task", "toy", "--devices", "64"]) == 2
     assert "--devices 64: only" in capsys.readouterr().err
+
+
+
+@pytest.fixture(scope="module")
+def mjx_results(tmp_path_factory):
+    out = tmp_path_factory.mktemp("multidevice_mjx")
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu",
+               PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.run([sys.executable, "-c", MJX_CHECKS, str(REPO / "tests" / "robots")], cwd=out, env=env,
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    line = [x for x in proc.stdout.splitlines() if x.startswith("RESULTS ")][-1]
+    return json.loads(line[len("RESULTS "):])
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1000)
+def test_four_device_mjx_run_equals_one_device_run_of_the_same_batch(mjx_results):
+    """See MJX_CHECKS: with keys and actions taken out, 4 devices and 1 device hold the same
+    envs (robots in blocks, so the shards differ), statistics and critic after 2 iterations."""
+    r = mjx_results
+    assert r["robots"][0] == r["robots"][1] == [0, 0, 0, 0, 1, 1, 1, 1]
+    assert r["tokens"] <= 1e-5 * r["tokens_scale"], r
+    assert r["returns"] < 1e-5 and r["reward_stats"] < 1e-5, r
+    assert r["obs_stats"]["count"] == 0.0 and r["obs_stats"]["mean"] < 1e-5 and r["obs_stats"]["var"] < 1e-4, r
+    assert r["critic_moved"] > 1e-4 and r["critic_diff"] < 1e-3 * r["critic_moved"], r
+    assert r["actor_moved"] == 0.0 and r["actor_diff"] == 0.0, r  # frozen, initialised from the same key
+    for i, row in enumerate(r["rows"]):
+        for name, (four, one) in row.items():
+            np.testing.assert_allclose(four, one, rtol=1e-4, atol=1e-6, err_msg=f"iteration {i + 1}: {name}")

@@ -1,6 +1,9 @@
 """The robot loader: the limb tree read from MetaMorph-format MJCF, and a clear error for each
 kind of bad input."""
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -8,9 +11,10 @@ import pytest
 
 from unimals.robot import RobotError, load_robot, load_robot_dir, native_mjcf
 
+from benchmark_robots import BENCHMARK, REASON as BENCHMARK_REASON
+
 HERE = Path(__file__).parent
 ROBOTS = HERE / "robots"
-BENCHMARK = HERE.parent.parent / "shared" / "unimals_100" / "train"
 BIPED = (ROBOTS / "xml" / "biped.xml").read_text()
 
 
@@ -118,7 +122,7 @@ def test_missing_folder_and_empty_folder(tmp_path):
         load_robot_dir(tmp_path)
 
 
-@pytest.mark.skipif(not BENCHMARK.exists(), reason="benchmark robots (../shared) not present")
+@pytest.mark.skipif(not BENCHMARK.exists(), reason=BENCHMARK_REASON)
 def test_benchmark_statistics():
     robots = load_robot_dir(BENCHMARK)
     assert len(robots) == 100
@@ -131,3 +135,15 @@ def test_benchmark_statistics():
     assert {j.gear for j in joints} == {150, 200, 250, 300}
     assert {(j.damping, j.armature, j.stiffness) for j in joints} == {(1.0, 1.0, 1.0)}
     assert sum(len(r.exclusions) > 0 for r in robots) == 24
+
+
+def test_benchmark_folder_is_read_from_the_environment(tmp_path):
+    """MMJAX_BENCH_ROBOTS points the benchmark-robot tests at their folder when ../shared is
+    elsewhere; without it they look beside the repository."""
+    code = "import benchmark_robots as b; print(b.BENCHMARK)"
+    env = dict(os.environ, MMJAX_BENCH_ROBOTS=str(tmp_path / "robots100"))
+    run = lambda env: subprocess.run([sys.executable, "-c", code], cwd=HERE, env=env, capture_output=True,  # noqa: E731
+                                     text=True, check=True).stdout.strip()
+    assert run(env) == str(tmp_path / "robots100")
+    del env["MMJAX_BENCH_ROBOTS"]
+    assert run(env) == str(HERE.resolve().parents[1] / "shared" / "unimals_100" / "train")

@@ -17,9 +17,10 @@ from mmjax import physics
 from mmjax.template import PAIR_OFF_MARGIN, build_template, merge_trees
 from unimals.robot import load_robot, load_robot_dir, native_mjcf
 
+from benchmark_robots import BENCHMARK, REASON as BENCHMARK_REASON
+
 HERE = Path(__file__).parent
 ROOT = HERE.parent
-BENCHMARK = ROOT.parent / "shared" / "unimals_100" / "train"
 BUNDLED = ROOT / "unimals" / "data" / "train"
 
 
@@ -46,7 +47,7 @@ def test_merge_embeds_every_tree(two_robots):
             assert tree.parent[slots[i]] == slots[limb.parent]
 
 
-@pytest.mark.skipif(not BENCHMARK.exists(), reason="benchmark robots (../shared) not present")
+@pytest.mark.skipif(not BENCHMARK.exists(), reason=BENCHMARK_REASON)
 def test_benchmark_template_size():
     robots = load_robot_dir(BENCHMARK)
     t = build_template(robots)
@@ -140,6 +141,124 @@ def test_check_command_bad_folder(tmp_path):
     from mmjax.equivalence import main
 
     assert main(["check", str(tmp_path / "missing")]) == 2
+
+
+def _c_forward_own_contacts(native, d, mjx_contacts):
+    """MuJoCo C's forward dynamics with its own collision detection: which geoms touch, where,
+    how deep and along which normal are C's. Only each contact's tangent axes are turned to
+    those of the MJX contact of the same geom pair (the nearest one), keeping C's normal: any
+    orthonormal tangent basis is a valid frame, but the pyramidal friction cone's edges lie along
+    it, and MJX and C choose it differently for sphere contacts. Returns (largest |n_MJX - n_C|
+    and |dist_MJX - dist_C| over the matched contacts, contacts only one side has)."""
+    mujoco.mj_fwdPosition(native, d)
+    used, normal_gap, dist_gap = set(), 0.0, 0.0
+    for j in range(d.ncon):
+        g1, g2 = int(d.contact.geom1[j]), int(d.contact.geom2[j])
+        cands = [a for a, c in enumerate(mjx_contacts) if a not in used and {c[0], c[1]} == {g1, g2}]
+        if not cands:
+            continue
+        a = min(cands, key=lambda a: np.linalg.norm(mjx_contacts[a][3] - d.contact.pos[j]))
+        used.add(a)
+        m1, _, dist, _, frame = mjx_contacts[a]
+        n = d.contact.frame[j][:3].copy()
+        normal = frame[:3] if m1 == g1 else -frame[:3]  # the normal points from geom1 to geom2
+        normal_gap = max(normal_gap, float(np.linalg.norm(normal - n)))
+        dist_gap = max(dist_gap, abs(float(dist - d.contact.dist[j])))
+        t1 = frame[3:6] - np.dot(frame[3:6], n) * n
+        t1 /= np.linalg.norm(t1)
+        d.contact.frame[j][3:6], d.contact.frame[j][6:9] = t1, np.cross(n, t1)
+    for stage in (mujoco.mj_makeConstraint, mujoco.mj_island, mujoco.mj_projectConstraint, mujoco.mj_fwdVelocity,
+                  mujoco.mj_fwdActuation, mujoco.mj_fwdAcceleration, mujoco.mj_fwdConstraint):
+        stage(native, d)
+    return normal_gap, dist_gap, (d.ncon - len(used)) + (len(mjx_contacts) - len(used))
+
+
+@pytest.mark.slow
+def test_contact_forces_match_plain_mujoco_c(two_robots):
+    """Contact physics of the template (float64) against MuJoCo C running its own collision
+    detection on each robot's own MJCF, unlike the template check, which feeds MJX's contact
+    geometry to C. States: a C trajectory of each robot settling from its spawn pose with zero
+    control, then pushing with random controls (resting and sliding floor contacts, limbs
+    touching each other as they move), and random joint angles in the air (limb-limb contacts).
+    Both libraries must find the same contacts (geom pairs) at the same distances (1e-6 m), and
+    qacc and the constraint forces qfrc_constraint must agree, relative ||MJX - C|| / max(||C||, 1):
+
+    * to 1e-9 where every contact is with the floor: plane contacts have the same geometry in both,
+      the rest is the two solvers' convergence (measured <= 5e-12);
+    * to 1e-9 + 5 x the largest difference of the contact normals where limbs touch: MJX
+      regularises the closest points of two capsule axes (by 1e-6), which tilts the normal of a
+      deep capsule-capsule overlap (by up to ~1e-2 where the axes nearly cross) and the contact
+      force with it; measured qacc errors are at most 2.3 x the normal difference.
+
+    The only convention aligned is the tangent basis (see `_c_forward_own_contacts`): without it
+    a sphere on the floor alone differs by 8.5e-2 in qacc, with it by 4e-12."""
+    from mujoco import mjx
+
+    from mmjax.equivalence import native_ctrl_map, native_geom_map, sample_states
+
+    robots = two_robots + [load_robot(BUNDLED / "xml" / f"{name}.xml") for name in ("gen-0-0", "gen-0-13")]
+    t = build_template(robots)
+    maps, m0 = t.maps, t.mj_model
+    states, owners = [], []
+    for k, robot in enumerate(robots):
+        native = mujoco.MjModel.from_xml_string(native_mjcf(robot, ground_z=1.0))
+        d = mujoco.MjData(native)
+        rng = np.random.default_rng(k)
+        for step in range(800):
+            if step >= 400 and step % 40 == 0:
+                d.ctrl[:] = rng.uniform(-1, 1, native.nu)
+            mujoco.mj_step(native, d)
+            if step >= 300 and step % 20 == 0:
+                states.append((d.qpos.copy(), d.qvel.copy(), d.ctrl.copy()))
+                owners.append(k)
+        qpos, qvel, ctrl = sample_states(native, robot, 60, rng, 1.0)
+        for i in range(1, 60, 2):  # the floating half
+            states.append((qpos[i], qvel[i], ctrl[i]))
+            owners.append(k)
+    n = len(states)
+    Q, V, U = np.zeros((n, m0.nq)), np.zeros((n, m0.nv)), np.zeros((n, m0.nu))
+    natives, index = [], []
+    for k, robot in enumerate(robots):
+        native = mujoco.MjModel.from_xml_string(native_mjcf(robot, ground_z=1.0))
+        natives.append(native)
+        index.append((maps.native_qposadr[k, : native.nq], maps.native_dofadr[k, : native.nv],
+                      native_ctrl_map(t, k, native), native_geom_map(t, k)))
+    for i, ((q, v, u), k) in enumerate(zip(states, owners)):
+        qa, va, cm, _ = index[k]
+        Q[i, qa], V[i, va], U[i, cm] = q, v, u
+    with jax.enable_x64(True):
+        f64 = lambda x: jnp.asarray(x, jnp.float64) if jnp.issubdtype(x.dtype, jnp.floating) else x  # noqa: E731
+        stacked = jax.tree.map(f64, t.model)
+        one = jax.tree.map(f64, mjx.make_data(m0, impl="jax"))
+        data = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), one).replace(
+            qpos=jnp.asarray(Q), qvel=jnp.asarray(V), ctrl=jnp.asarray(U))
+
+        def forward(k, d):
+            return mjx.forward(jax.tree.map(lambda x: x[k], stacked), d)
+
+        out = jax.jit(jax.vmap(forward))(jnp.asarray(owners), data)
+        c = out._impl.contact
+        qacc, qfrc = np.asarray(out.qacc), np.asarray(out.qfrc_constraint)
+        dist, pos, frame, geom = (np.asarray(x) for x in (c.dist, c.pos, c.frame, c.geom))
+        active = dist < np.asarray(c.includemargin)
+    rel = lambda a, b: np.linalg.norm(a - b) / max(np.linalg.norm(b), 1.0)  # noqa: E731
+    seen = {"floor": 0, "limbs": 0}
+    for i, ((q, v, u), k) in enumerate(zip(states, owners)):
+        native, (qa, va, _, gmap) = natives[k], index[k]
+        d = mujoco.MjData(native)
+        d.qpos[:], d.qvel[:], d.ctrl[:] = q, v, u
+        ours = [(gmap[int(geom[i, a, 0])], gmap[int(geom[i, a, 1])], dist[i, a], pos[i, a], frame[i, a].reshape(-1))
+                for a in np.nonzero(active[i])[0]]
+        normal_gap, dist_gap, unmatched = _c_forward_own_contacts(native, d, ours)
+        assert unmatched == 0 and dist_gap < 1e-6, (robots[k].name, i, unmatched, dist_gap)
+        if d.ncon == 0:
+            continue
+        limbs = any(d.contact.geom1[j] != 0 and d.contact.geom2[j] != 0 for j in range(d.ncon))
+        seen["limbs" if limbs else "floor"] += 1
+        tol = 1e-9 + (5 * normal_gap if limbs else 0.0)
+        err_qacc, err_force = rel(qacc[i][va], d.qacc), rel(qfrc[i][va], d.qfrc_constraint)
+        assert err_qacc <= tol and err_force <= tol, (robots[k].name, i, limbs, err_qacc, err_force, normal_gap)
+    assert seen["floor"] >= 30 and seen["limbs"] >= 60, seen
 
 
 @pytest.mark.slow

@@ -11,8 +11,13 @@ from unimals.robot import load_robot_dir
 ROBOTS = Path(__file__).parent / "robots"
 
 
-@pytest.mark.parametrize("task", ["vt"])
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ["vt", "obstacles", "cylinders", "escape"])
 def test_drop_on_terrain_matches_native(task):
+    """Each hand robot dropped onto relief of a fresh terrain of every terrain task (hills, steps
+    and rubble; block edges; cylinder rims; bowl bumps): MJX and MuJoCo C touch it in the same
+    control step at the same depth and move alike after the contact (criteria in
+    `mmjax.envs.terrain_check`)."""
     from mmjax.envs.terrain_check import check
 
     results = check(load_robot_dir(ROBOTS), task, num_envs=2, steps=30, seed=3)

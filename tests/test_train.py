@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -282,6 +283,44 @@ def test_real_env_smoke(tmp_path):
     _, rows = read_csv(out / "metrics.csv")
     assert [r["iteration"] for r in rows] == [1, 2]
     assert np.isfinite(rows[-1]["loss"])
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1500)
+def test_run_on_terrain_resumes_exactly(tmp_path):
+    """The real env with terrain (the cylinder task: MJX state with contacts and solver warm
+    start, one terrain array per env, episodes mid-way and the env's PRNG key in the checkpoint):
+    a run that loses everything after its first checkpoint (its later checkpoints deleted, as
+    a kill before they were written would) resumes from it and computes the iterations again
+    exactly as the uninterrupted run did, metric by metric. The episodes (6 steps, 4 per
+    iteration) are cut by the checkpoint and end, with a new robot and terrain drawn, after the
+    resume. Both sessions are processes of `python -m mmjax.train` sharing a JAX compilation
+    cache, so the second loads the compiled iteration instead of compiling it again."""
+    out = tmp_path / "run"
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+               JAX_COMPILATION_CACHE_DIR=str(tmp_path / "jax_cache"))
+    iterations = 3
+    args = ["--preset", "smoke", "--task", "cylinders", "--robots", str(REPO / "tests" / "robots"), "--envs", "2",
+            "--ppo.rollout-steps", "4", "--total-steps", str(2 * 4 * iterations), "--ppo.epochs", "1",
+            "--ppo.minibatch-size", "8", "--env.episode-length", "6", "--checkpoint-every", "1", "--out", str(out),
+            "--progress", "False", "--tensorboard", "False"]
+    first = subprocess.run([sys.executable, "-m", "mmjax.train", *args], cwd=tmp_path, env=env, capture_output=True,
+                           text=True, timeout=1200)
+    assert first.returncode == 0, first.stderr[-3000:]
+    _, rows = read_csv(out / "metrics.csv")
+    assert [r["iteration"] for r in rows] == list(range(1, iterations + 1))
+    assert sum(r["episodes"] for r in rows) >= 2 and all(np.isfinite(r["loss"]) for r in rows)  # limit at step 6
+    for step in range(2, iterations + 1):
+        shutil.rmtree(out / "checkpoints" / str(step))
+    resumed = subprocess.run([sys.executable, "-m", "mmjax.train", "--resume", str(out)], cwd=tmp_path, env=env,
+                             capture_output=True, text=True, timeout=1200)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert "resumed from checkpoint 1" in resumed.stdout
+    _, again = read_csv(out / "metrics.csv")
+    same_rows(rows, again)
+    sessions = json.loads((out / "summary.json").read_text())
+    assert [s["iterations"] for s in sessions] == [[0, iterations], [1, iterations]]
+    assert sessions[1]["compile_s"] < sessions[0]["compile_s"]  # loaded from the cache
 
 
 def test_runs_saved_before_a_field_resume_with_what_they_used():

@@ -21,9 +21,10 @@ from unimals import variants as V
 from unimals import writer as W
 from unimals.generate import generate_one
 
+from benchmark_robots import BENCHMARK, REASON as BENCHMARK_REASON
+
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "unimals" / "data"
-BENCH = ROOT / ".." / "shared" / "unimals_100" / "train"
 
 
 def _robots(n: int, seed: int = 7, target: int | None = None):
@@ -134,9 +135,9 @@ def test_hinge_axis_table():
     assert W.hinge_axis((0.32, 0.32, 0.0), "x") == pytest.approx((0.5, -0.5, 0.7071), abs=1e-4)
 
 
-@pytest.mark.skipif(not BENCH.is_dir(), reason="benchmark robots (../shared) absent")
+@pytest.mark.skipif(not BENCHMARK.is_dir(), reason=BENCHMARK_REASON)
 def test_hinge_axes_match_benchmark_files():
-    files = sorted((BENCH / "xml").glob("*.xml"))[:20]
+    files = sorted((BENCHMARK / "xml").glob("*.xml"))[:20]
     n = 0
     for f in files:
         for body in ET.parse(f).getroot().iter("body"):

@@ -69,7 +69,7 @@ def check(robots, task: str, *, num_envs: int = 4, steps: int = 50, seed: int = 
     tpl, spec = env.template, env.spec
     rng = np.random.default_rng(seed)
     key = jax.random.PRNGKey(seed)
-    terrains = np.asarray(env._new_terrain(key, num_envs))
+    terrains = np.asarray(jax.jit(env._new_terrain, static_argnums=1)(key, num_envs))
     robot_idx = (np.arange(num_envs) * env.num_robots) // num_envs if num_envs <= env.num_robots else np.arange(num_envs) % env.num_robots
     frame_skip = env.config.frame_skip
     terrain_geom = mujoco.mj_name2id(tpl.mj_model, mujoco.mjtObj.mjOBJ_GEOM, "terrain")
@@ -106,7 +106,12 @@ def check(robots, task: str, *, num_envs: int = 4, steps: int = 50, seed: int = 
                 break
         return x, y, float(around.max())
 
-    def mjx_settle(m, d):
+    def mjx_settle(k, h, qpos):
+        """Robot k dropped from `qpos` on elevation data `h`: forward, then `steps` control steps
+        (one jitted program for every env: eager MJX would compile op by op, minutes)."""
+        m = env._model(k, h)
+        d = mjx.forward(m, mjx.make_data(tpl.mj_model, impl="jax").replace(qpos=qpos))
+
         def body(d, _):
             d = jax.lax.fori_loop(0, frame_skip, lambda _, x: mjx.step(m, x), d)
             c = d._impl.contact
@@ -134,10 +139,7 @@ def check(robots, task: str, *, num_envs: int = 4, steps: int = 50, seed: int = 
         d_c.qpos[:] = qpos
         mujoco.mj_forward(native, d_c)
 
-        m = env._model(jnp.int32(k), h)
-        d0 = mjx.make_data(tpl.mj_model, impl="jax").replace(qpos=jnp.asarray(qpos, jnp.float32))
-        d0 = mjx.forward(m, d0)
-        d_m, (depth_m, ncon_m, torso_m) = settle(m, d0)
+        d_m, (depth_m, ncon_m, torso_m) = settle(jnp.int32(k), h, jnp.asarray(qpos, jnp.float32))
         depth_m, ncon_m, torso_m = np.asarray(depth_m), np.asarray(ncon_m), np.asarray(torso_m, np.float64)
 
         c_depth = np.full((steps, native.ngeom), np.inf)
