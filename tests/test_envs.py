@@ -229,7 +229,8 @@ def test_fall_rule_on_both_sides_of_its_threshold(task, robots, request):
     ground = 1.0
     if task == "vt":
         ground = 1.5
-        flat = env.spec.to_data(jnp.full((env.spec.nrow, env.spec.ncol), ground))
+        # float32, not a weakly typed Python float: the compiled step is reused, not compiled again
+        flat = env.spec.to_data(jnp.full((env.spec.nrow, env.spec.ncol), ground, jnp.float32))
         s = s.replace(terrain=jnp.broadcast_to(flat, s.terrain.shape))
     k = np.asarray(s.robot_idx)
     h0 = np.array([r.torso_height - 0.2 for r in robots])[k]
