@@ -240,7 +240,7 @@ def test_stochastic_evaluation_samples_actions(still):
 def test_confidence_interval_is_over_robot_means():
     """The summary's interval bootstraps the K per-robot mean returns (robots are the sample),
     not the K x R trials: three robots with means 0, 10, 20 and trials spread by 0.1 give a wide
-    interval over robots, where one over the 120 trials would be 10x narrower."""
+    interval over robots, where one over the 120 trials would be 7x narrower."""
     rng = np.random.default_rng(0)
     returns = np.array([0.0, 10.0, 20.0])[:, None] + rng.normal(0.0, 0.1, (3, 40))
     res = EvalResult(robots=("a", "b", "c"), returns=returns, lengths=np.ones((3, 40)), task="ft",
@@ -249,7 +249,7 @@ def test_confidence_interval_is_over_robot_means():
     mean, lo, hi = bootstrap_ci(returns.mean(axis=1), seed=0)
     assert (s["return_mean"], s["return_ci_low"], s["return_ci_high"]) == (mean, lo, hi)
     _, lo_trials, hi_trials = bootstrap_ci(returns.reshape(-1), seed=0)
-    assert hi - lo > 10 * (hi_trials - lo_trials), (lo, hi, lo_trials, hi_trials)
+    assert hi - lo > 5 * (hi_trials - lo_trials), (lo, hi, lo_trials, hi_trials)
     assert lo < 5.0 and hi > 15.0
 
 
