@@ -30,8 +30,15 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 
+import jax
+import jax.numpy as jnp
+import mujoco
 import numpy as np
+from mujoco import mjx
+
+from mmjax.envs.core import TORSO, EnvConfig, make_env
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,15 +61,28 @@ class TerrainCheck:
     passed: bool
 
 
+@functools.partial(jax.jit, static_argnames=("steps", "frame_skip", "terrain_geom"))
+def _settle(m, d, *, steps: int, frame_skip: int, terrain_geom: int):
+    """`d` forward, then `steps` control steps of zero control under model `m`; per step the
+    deepest terrain penetration of every geom, the number of terrain contacts and the torso
+    position. One jitted program (eager MJX compiles op by op: minutes), at module level so that
+    tasks with the same template (obstacles and cylinders) share its compile."""
+    d = mjx.forward(m, d)
+
+    def body(d, _):
+        d = jax.lax.fori_loop(0, frame_skip, lambda _, x: mjx.step(m, x), d)
+        c = d._impl.contact
+        on_terrain = (c.geom[:, 0] == terrain_geom) | (c.geom[:, 1] == terrain_geom)
+        active = (c.dist < c.includemargin) & on_terrain
+        other = jnp.where(c.geom[:, 0] == terrain_geom, c.geom[:, 1], c.geom[:, 0])
+        depth = jnp.full((m.ngeom,), jnp.inf).at[other].min(jnp.where(active, c.dist, jnp.inf))
+        return d, (depth, active.sum(), d.xpos[TORSO])
+
+    return jax.lax.scan(body, d, None, length=steps)
+
+
 def check(robots, task: str, *, num_envs: int = 4, steps: int = 50, seed: int = 0, drop_height: float = 0.1,
           after_contact: int = 5, pos_tol: float = 0.02, depth_tol: float = 0.005) -> list[TerrainCheck]:
-    import jax
-    import jax.numpy as jnp
-    import mujoco
-    from mujoco import mjx
-
-    from mmjax.envs.core import TORSO, EnvConfig, make_env
-
     if task == "ft":
         raise ValueError("check-terrain needs a terrain task (vt, obstacles, cylinders, escape)")
     env = make_env(robots, EnvConfig(task=task, num_envs=num_envs))
@@ -106,24 +126,7 @@ def check(robots, task: str, *, num_envs: int = 4, steps: int = 50, seed: int = 
                 break
         return x, y, float(around.max())
 
-    def mjx_settle(k, h, qpos):
-        """Robot k dropped from `qpos` on elevation data `h`: forward, then `steps` control steps
-        (one jitted program for every env: eager MJX would compile op by op, minutes)."""
-        m = env._model(k, h)
-        d = mjx.forward(m, mjx.make_data(tpl.mj_model, impl="jax").replace(qpos=qpos))
-
-        def body(d, _):
-            d = jax.lax.fori_loop(0, frame_skip, lambda _, x: mjx.step(m, x), d)
-            c = d._impl.contact
-            on_terrain = (c.geom[:, 0] == terrain_geom) | (c.geom[:, 1] == terrain_geom)
-            active = (c.dist < c.includemargin) & on_terrain
-            other = jnp.where(c.geom[:, 0] == terrain_geom, c.geom[:, 1], c.geom[:, 0])
-            depth = jnp.full((m.ngeom,), jnp.inf).at[other].min(jnp.where(active, c.dist, jnp.inf))
-            return d, (depth, active.sum(), d.xpos[TORSO])
-
-        return jax.lax.scan(body, d, None, length=steps)
-
-    settle = jax.jit(mjx_settle)
+    model_of = jax.jit(env._model)
     results = []
     for i in range(num_envs):
         k = int(robot_idx[i])
@@ -139,7 +142,9 @@ def check(robots, task: str, *, num_envs: int = 4, steps: int = 50, seed: int = 
         d_c.qpos[:] = qpos
         mujoco.mj_forward(native, d_c)
 
-        d_m, (depth_m, ncon_m, torso_m) = settle(jnp.int32(k), h, jnp.asarray(qpos, jnp.float32))
+        d0 = mjx.make_data(tpl.mj_model, impl="jax").replace(qpos=jnp.asarray(qpos, jnp.float32))
+        d_m, (depth_m, ncon_m, torso_m) = _settle(model_of(jnp.int32(k), h), d0, steps=steps, frame_skip=frame_skip,
+                                                  terrain_geom=terrain_geom)
         depth_m, ncon_m, torso_m = np.asarray(depth_m), np.asarray(ncon_m), np.asarray(torso_m, np.float64)
 
         c_depth = np.full((steps, native.ngeom), np.inf)
