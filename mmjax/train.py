@@ -472,8 +472,11 @@ def run(cfg: Config, *, resume: bool = False, stop_after: int = 0, time_limit_mi
 
     if num_devices == 1:
         optimizer, _, init, iteration = make_iteration(cfg, env, model)
-        carry = jax.jit(init)(jax.random.key(cfg.seed))
-        place = lambda c: c  # noqa: E731
+        # A fresh carry committed to the device as a restored one is: JAX lowers uncommitted PRNG
+        # keys with sharding constraints, so the iteration of a resumed session would be another
+        # program, never found in a persistent compilation cache (JAX_COMPILATION_CACHE_DIR).
+        place = lambda c: jax.device_put(c, jax.devices()[0])  # noqa: E731
+        carry = place(jax.jit(init)(jax.random.key(cfg.seed)))
         jit_iteration = jax.jit
     else:
         mesh = parallel.make_mesh(num_devices)
