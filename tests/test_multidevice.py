@@ -176,8 +176,9 @@ print("RESULTS " + json.dumps(res))
 # shard folds the key with its index) and its minibatch draws (within shards). Both are taken
 # out here, so the math says the two runs must agree: the env is the real one (biped and chain
 # on flat ground) but pinned (env i of the N to robot i K / N, in blocks, so the shards see
-# different robots), without reset noise or episode ends and stepped with zero control whatever
-# the policy samples, so what it observes and is rewarded depends on neither keys nor actions;
+# different robots), without reset noise or episode ends and stepped with the same control (all
+# motors at half torque) whatever the policy samples, so what it observes and is rewarded depends
+# on neither keys nor actions;
 # each epoch is one minibatch of the whole batch (the permutation only reorders it); and only
 # the critic trains (`--finetune.trainable critic`: its loss does not involve the sampled
 # actions, and the gradient-norm clip sees the critic's gradients only), without dropout or the
@@ -211,7 +212,7 @@ class Pinned:
         return self.env.reset(key, robot_probs, robot_idx=idx)
 
     def step(self, state, actions, robot_probs):
-        return self.env.step(state, jnp.zeros_like(actions), robot_probs)
+        return self.env.step(state, jnp.full_like(actions, 0.5), robot_probs)
 
 
 env_cfg = EnvConfig(task="ft", num_envs=N, reset_noise=0.0, fall_ratio=-1.0)
@@ -233,7 +234,7 @@ _, _, init4, iteration4 = parallel.make_parallel_iteration(cfg, shard, model, D,
 carry4 = parallel.place(jax.jit(lambda: init4(jax.random.key(0)))(), mesh)  # as the trainer does
 step4 = parallel.jit_iteration(iteration4, carry4, mesh)
 _, _, init1, iteration1 = make_iteration(cfg, Pinned(full, 1), model)
-carry1 = jax.jit(init1)(jax.random.key(1))  # another key: the keys must not matter
+carry1 = jax.jit(init1)(jax.random.key(0))  # the same parameters; the shards fold their env and rollout keys
 step1 = jax.jit(iteration1)
 start = named_leaves(carry1.train.params)
 names = ("value_loss", "return_mean", "explained_variance", "step_reward_mean", "entropy", "episodes")
@@ -254,7 +255,9 @@ res["reward_stats"] = diff(jax.tree_util.tree_leaves(carry4.reward_scaler.stats)
 p4, p1 = named_leaves(carry4.train.params), named_leaves(carry1.train.params)
 critic = [k for k in p1 if "/critic/" in k]
 res["critic_moved"] = max(diff(p1[k], start[k]) for k in critic)
-res["critic_diff"] = max(diff(p4[k], p1[k]) for k in critic)
+norm = lambda pairs: float(np.sqrt(sum(np.sum((np.asarray(a, np.float64) - np.asarray(b, np.float64)) ** 2) for a, b in pairs)))
+# the two runs' critic updates: their difference relative to the update (all critic parameters)
+res["critic_update_gap"] = norm((p4[k], p1[k]) for k in critic) / norm((p1[k], start[k]) for k in critic)
 res["actor_moved"] = max(diff(p1[k], start[k]) for k in p1 if "/actor/" in k)
 res["actor_diff"] = max(diff(p4[k], p1[k]) for k in p1 if "/actor/" in k)
 print("RESULTS " + json.dumps(res))
@@ -342,8 +345,12 @@ def test_four_device_mjx_run_equals_one_device_run_of_the_same_batch(mjx_results
     assert r["robots"][0] == r["robots"][1] == [0, 0, 0, 0, 1, 1, 1, 1]
     assert r["tokens"] <= 1e-5 * r["tokens_scale"], r
     assert r["returns"] < 1e-5 and r["reward_stats"] < 1e-5, r
+    assert all(abs(row["step_reward_mean"][1]) > 1e-3 for row in r["rows"]), r  # the robots move
     assert r["obs_stats"]["count"] == 0.0 and r["obs_stats"]["mean"] < 1e-5 and r["obs_stats"]["var"] < 1e-4, r
-    assert r["critic_moved"] > 1e-4 and r["critic_diff"] < 1e-3 * r["critic_moved"], r
+    # The update of all critic parameters, 4 devices against 1, relative to its size: float
+    # rounding in another summation order gives 5e-5 (Adam normalises each parameter's step, so a
+    # near-zero gradient's rounding shows); a gradient of other data, O(1)
+    assert r["critic_moved"] > 1e-4 and r["critic_update_gap"] < 1e-2, r
     assert r["actor_moved"] == 0.0 and r["actor_diff"] == 0.0, r  # frozen, initialised from the same key
     for i, row in enumerate(r["rows"]):
         for name, (four, one) in row.items():
