@@ -121,7 +121,11 @@ def programs(run: Run) -> Programs:
     cfg, d, model = run.cfg, run.layout.num_devices, ActorCritic(run.model)
     if d == 1:
         optimizer, _, init, iteration = make_iteration(cfg, run.env, model)
-        return Programs(optimizer, first=lambda seed: jax.jit(init)(jax.random.key(seed)), place=lambda c: c,
+        # A fresh carry committed to the device as a restored one is: JAX lowers uncommitted PRNG
+        # keys with sharding constraints, so the iteration of a resumed session would be another
+        # program, never found in a persistent compilation cache (JAX_COMPILATION_CACHE_DIR).
+        place = lambda c: jax.device_put(c, jax.devices()[0])  # noqa: E731
+        return Programs(optimizer, first=lambda seed: place(jax.jit(init)(jax.random.key(seed))), place=place,
                         compile=lambda c: jax.jit(iteration).lower(c).compile())
     mesh = parallel.make_mesh(d)
     optimizer, _, init, iteration = parallel.make_parallel_iteration(cfg, run.env, model, d, mesh)

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -61,6 +62,28 @@ class TerrainCheck:
     passed: bool
 
 
+@functools.partial(jax.jit, static_argnames=("steps", "frame_skip", "terrain_geom"))
+def _settle(stacked, k, h, d, *, steps: int, frame_skip: int, terrain_geom: int):
+    """The env's own physics (`mmjax.physics`) for robot k on elevation data h, a batch of one:
+    `d` forward, then `steps` control steps of zero control; per step the deepest terrain
+    penetration of every geom, the number of terrain contacts and the torso position. One jitted
+    program (eager MJX compiles op by op: minutes), at module level so that tasks with the same
+    template (obstacles and cylinders) share its compile."""
+    idx, h = k[None], h[None]
+    d = physics.forward(stacked, idx, d, h)
+
+    def body(d, _):
+        d = physics.step(stacked, idx, d, d.ctrl, frame_skip, h)
+        c = jax.tree.map(lambda x: x[0], d._impl.contact)
+        on_terrain = (c.geom[:, 0] == terrain_geom) | (c.geom[:, 1] == terrain_geom)
+        active = (c.dist < c.includemargin) & on_terrain
+        other = jnp.where(c.geom[:, 0] == terrain_geom, c.geom[:, 1], c.geom[:, 0])
+        depth = jnp.full((stacked.ngeom,), jnp.inf).at[other].min(jnp.where(active, c.dist, jnp.inf))
+        return d, (depth, active.sum(), d.xpos[0, TORSO])
+
+    return jax.lax.scan(body, d, None, length=steps)
+
+
 def check(robots, task: str, *, num_envs: int = 4, steps: int = 50, seed: int = 0, drop_height: float = 0.1,
           after_contact: int = 5, pos_tol: float = 0.02, depth_tol: float = 0.005) -> list[TerrainCheck]:
     if task == "ft":
@@ -69,7 +92,7 @@ def check(robots, task: str, *, num_envs: int = 4, steps: int = 50, seed: int = 
     tpl, spec = env.template, env.spec
     rng = np.random.default_rng(seed)
     key = jax.random.PRNGKey(seed)
-    terrains = np.asarray(env._new_terrain(key, num_envs))
+    terrains = np.asarray(jax.jit(env._new_terrain, static_argnums=1)(key, num_envs))
     robot_idx = (np.arange(num_envs) * env.num_robots) // num_envs if num_envs <= env.num_robots else np.arange(num_envs) % env.num_robots
     frame_skip = env.config.frame_skip
     terrain_geom = mujoco.mj_name2id(tpl.mj_model, mujoco.mjtObj.mjOBJ_GEOM, "terrain")
@@ -106,21 +129,6 @@ def check(robots, task: str, *, num_envs: int = 4, steps: int = 50, seed: int = 
                 break
         return x, y, float(around.max())
 
-    def mjx_settle(k, h, d):
-        """The env's own physics (`mmjax.physics.step`) for one env, a batch of one."""
-
-        def body(d, _):
-            d = physics.step(env.stacked, k[None], d, d.ctrl, frame_skip, h[None])
-            c = jax.tree.map(lambda x: x[0], d._impl.contact)
-            on_terrain = (c.geom[:, 0] == terrain_geom) | (c.geom[:, 1] == terrain_geom)
-            active = (c.dist < c.includemargin) & on_terrain
-            other = jnp.where(c.geom[:, 0] == terrain_geom, c.geom[:, 1], c.geom[:, 0])
-            depth = jnp.full((tpl.mj_model.ngeom,), jnp.inf).at[other].min(jnp.where(active, c.dist, jnp.inf))
-            return d, (depth, active.sum(), d.xpos[0, TORSO])
-
-        return jax.lax.scan(body, d, None, length=steps)
-
-    settle = jax.jit(mjx_settle)
     results = []
     for i in range(num_envs):
         k = int(robot_idx[i])
@@ -136,10 +144,9 @@ def check(robots, task: str, *, num_envs: int = 4, steps: int = 50, seed: int = 
         d_c.qpos[:] = qpos
         mujoco.mj_forward(native, d_c)
 
-        idx = jnp.asarray([k], jnp.int32)
         d0 = physics.batch_data(tpl, 1).replace(qpos=jnp.asarray(qpos, jnp.float32)[None])
-        d0 = physics.forward(env.stacked, idx, d0, h[None])
-        d_m, (depth_m, ncon_m, torso_m) = settle(jnp.int32(k), h, d0)
+        d_m, (depth_m, ncon_m, torso_m) = _settle(env.stacked, jnp.int32(k), h, d0, steps=steps, frame_skip=frame_skip,
+                                                  terrain_geom=terrain_geom)
         depth_m, ncon_m, torso_m = np.asarray(depth_m), np.asarray(ncon_m), np.asarray(torso_m, np.float64)
 
         c_depth = np.full((steps, native.ngeom), np.inf)
