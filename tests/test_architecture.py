@@ -17,6 +17,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("mmjax.envs",),
     ("mmjax.config", "mmjax.checkpoint", "mmjax.metrics"),
     ("mmjax.model",),
+    ("mmjax.brax_env",),
     ("mmjax.ppo",),
     ("mmjax.policy", "mmjax.testing"),
     ("mmjax.finetune",),

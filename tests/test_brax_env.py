@@ -145,10 +145,11 @@ def test_vmapped_single_env_equals_batched_env(robots):
 
 
 @pytest.mark.slow
-def test_reset_draws_robots_from_probs_and_pins_them(robots):
+def test_reset_draws_robots_from_probs(robots):
+    """reset(rng) draws each env's robot from robot_probs (1:3), with reset noise of its own; the
+    observation's masks are its robot's rows of the template (reset_robot is checked above)."""
     env = UnimalEnv(robots, EnvConfig(task="ft", episode_length=10), robot_probs=[1.0, 3.0])
     reset = jax.jit(jax.vmap(env.reset))
-    pinned = jax.jit(jax.vmap(env.reset_robot))
     keys = jax.random.split(jax.random.PRNGKey(7), 400)
     s = reset(keys)
     robot = np.asarray(s.pipeline_state.robot_idx)
@@ -161,9 +162,6 @@ def test_reset_draws_robots_from_probs_and_pins_them(robots):
     np.testing.assert_array_equal(np.asarray(s.obs["obs_padding_mask"]), ~maps.token_mask[robot])
     np.testing.assert_array_equal(np.asarray(s.obs["act_padding_mask"]), ~maps.joint_mask.reshape(env.num_robots, -1)[robot])
     np.testing.assert_allclose(np.asarray(s.obs["state"]), np.asarray(flat_observation(s.pipeline_state.obs)))
-    p = pinned(keys[:8], jnp.asarray([0, 1] * 4))
-    np.testing.assert_array_equal(np.asarray(p.pipeline_state.robot_idx), [0, 1] * 4)
-    np.testing.assert_array_equal(np.asarray(p.obs["robot_idx"]), [0, 1] * 4)
 
 
 @pytest.mark.slow
