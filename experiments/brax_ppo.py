@@ -139,8 +139,25 @@ def recording(env, log: EpisodeLog):
     return RecordEpisodes(env)
 
 
+def device_put_replicated(tree, devices):
+    """What ``jax.device_put_replicated`` did: one copy of every array per device, stacked on a
+    new leading axis that is sharded over ``devices`` (the layout ``jax.pmap`` takes)."""
+    mesh = jax.sharding.Mesh(np.asarray(devices), ("replica",))
+    sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("replica"))
+    return jax.tree.map(lambda x: jax.device_put(jnp.stack([x] * len(devices)), sharding), tree)
+
+
+def restore_device_put_replicated() -> None:
+    """Brax 0.14.2's trainers call ``jax.device_put_replicated``, deprecated in JAX 0.9 and gone
+    from JAX 0.11, the GPU image's (Brax's repository has replaced the call since its release):
+    put it back where the installed JAX lacks it."""
+    if not hasattr(jax, "device_put_replicated"):
+        jax.device_put_replicated = device_put_replicated
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
+    restore_device_put_replicated()
     try:
         from brax.training.agents.ppo import networks as ppo_networks
         from brax.training.agents.ppo import train as brax_ppo

@@ -8,6 +8,7 @@ import csv
 import json
 import math
 import re
+import warnings
 from pathlib import Path
 
 import jax
@@ -164,16 +165,38 @@ def test_reset_draws_robots_from_probs(robots):
     np.testing.assert_allclose(np.asarray(s.obs["state"]), np.asarray(flat_observation(s.pipeline_state.obs)))
 
 
-@pytest.mark.slow
-def test_brax_ppo_trains_the_env_and_scores_it(tmp_path):
-    """experiments/brax_ppo.py, a few tiny iterations of Brax's own PPO: 4 envs x 20 steps of
-    10-step episodes between the two rows of metrics.csv, scored as the trainer scores."""
-    pytest.importorskip("brax")
+def _script():
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("brax_ppo", REPO / "experiments" / "brax_ppo.py")
     script = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(script)
+    return script
+
+
+def test_device_put_replicated_stand_in_matches_jax():
+    """The stand-in the script installs where JAX no longer has jax.device_put_replicated (Brax
+    0.14.2 calls it) gives what JAX 0.9's gives, and pmap takes it."""
+    script = _script()
+    tree = {"a": jnp.arange(6.0).reshape(2, 3), "b": (jnp.int32(7), jnp.ones((4,), bool))}
+    devices = jax.local_devices()
+    mine = script.device_put_replicated(tree, devices)
+    wanted = [np.stack([np.asarray(x)] * len(devices)) for x in jax.tree.leaves(tree)]
+    if hasattr(jax, "device_put_replicated"):  # JAX < 0.11: the original, to compare with
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            wanted = jax.tree.leaves(jax.device_put_replicated(tree, devices))
+    for x, y in zip(jax.tree.leaves(mine), wanted, strict=True):
+        assert x.shape == y.shape and x.dtype == y.dtype and (np.asarray(x) == np.asarray(y)).all()
+    np.testing.assert_array_equal(jax.pmap(lambda t: t["a"] * 2)(mine), 2 * np.asarray(wanted[0]))
+
+
+@pytest.mark.slow
+def test_brax_ppo_trains_the_env_and_scores_it(tmp_path):
+    """experiments/brax_ppo.py, a few tiny iterations of Brax's own PPO: 4 envs x 20 steps of
+    10-step episodes between the two rows of metrics.csv, scored as the trainer scores."""
+    pytest.importorskip("brax")
+    script = _script()
     out = tmp_path / "run"
     rc = script.main(["--robots", str(HERE / "robots"), "--episode-length", "10", "--out", str(out),
                       "--num-timesteps", "80", "--num-envs", "4", "--unroll-length", "5", "--batch-size", "4",
