@@ -3,7 +3,7 @@ baseline, scored the way mmjax's trainer scores its runs.
 
     pip install -e ".[brax]"
     python experiments/brax_ppo.py --robots ../shared/unimals_100/train --task ft \\
-        --num-timesteps 5000000 --out runs/brax_ppo_ft
+        --num-timesteps 5242880 --num-evals 17 --out runs/brax_ppo_ft
     python -m mmjax.metrics compare runs/brax_ppo_ft runs/mlp_ft --labels "Brax PPO" "mmjax MLP" --out cmp.png
 
 The env is `mmjax.brax_env.UnimalEnv` with the flat observation (the vector of mmjax's MLP
@@ -11,7 +11,9 @@ baselines), given to ``brax.training.agents.ppo.train`` through ``wrap_for_brax_
 rollout, GAE, losses, observation normaliser and networks, nothing of mmjax's PPO. Robots of new
 episodes are drawn uniformly (Brax has no robot balancing). The default shape is mmjax's default
 preset's: 2048 envs x 40 steps per update, 8 epochs of 16 minibatches of 5120 samples, discount
-0.99, GAE 0.95, clipping 0.2, learning rate 3e-4, gradient norm 0.5.
+0.99, GAE 0.95, clipping 0.2, learning rate 3e-4, gradient norm 0.5. Brax rounds the budget up to
+whole epochs of updates: with 81 920 steps per update, 5 242 880 steps and 17 evaluations are 16
+epochs of 4 updates exactly (64 iterations of mmjax's default preset).
 
 OUT/metrics.csv has one row per Brax epoch (``--num-evals`` of them, the first before training)
 with the columns of a ``python -m mmjax.train`` run, so mmjax's plots read it:
@@ -55,9 +57,8 @@ from mmjax.brax_env import UnimalEnv, flat_observation, wrap_for_brax_training  
 from mmjax.envs import TASKS, EnvConfig, make_env, template_for  # noqa: E402
 from mmjax.metrics import MetricsLogger, flatten_metrics  # noqa: E402
 from mmjax.rollout import episode_metrics, init_episode_stats, make_episode_fn, update_episode_stats  # noqa: E402
+from mmjax.train import BUNDLED_ROBOTS  # noqa: E402
 from unimals.robot import RobotError, load_robot_dir  # noqa: E402
-
-BUNDLED_ROBOTS = REPO / "unimals" / "data" / "train"
 
 
 def parse_args(argv):
@@ -69,7 +70,7 @@ def parse_args(argv):
     a("--episode-length", type=int, default=1000)
     a("--out", required=True, help="output folder")
     a("--seed", type=int, default=0)
-    a("--num-timesteps", type=int, default=5_000_000, help="env steps of training (the budget)")
+    a("--num-timesteps", type=int, default=5_242_880, help="env steps of training (the budget)")
     a("--num-envs", type=int, default=2048)
     a("--unroll-length", type=int, default=40)
     a("--batch-size", type=int, default=128, help="unrolls per minibatch (Brax's batch_size)")
@@ -85,7 +86,7 @@ def parse_args(argv):
     a("--no-normalize-observations", action="store_true")
     a("--policy-hidden", type=int, nargs="+", default=[256, 256, 256])
     a("--value-hidden", type=int, nargs="+", default=[256, 256, 256, 256, 256])
-    a("--num-evals", type=int, default=20, help="rows of metrics.csv (Brax's num_evals; the first before training)")
+    a("--num-evals", type=int, default=17, help="rows of metrics.csv (Brax's num_evals; the first before training)")
     a("--eval-trials", type=int, default=1, help="whole episodes per robot in each evaluation")
     a("--deterministic-eval", action="store_true", help="evaluate the policy's mean action (default: sampled)")
     a("--brax-eval", action="store_true", help="also run Brax's own Evaluator (OUT/brax_metrics.jsonl)")
@@ -203,6 +204,9 @@ def main(argv: list[str] | None = None) -> int:
                 return make_policy(p, deterministic=args.deterministic_eval)(flat_observation(obs), key)[0]
 
             evaluate["run"] = jax.jit(make_episode_fn(act, eval_env))
+        # strong types: Brax's parameters before training are partly weak-typed, after it not,
+        # and a weak/strong difference alone would compile the evaluation twice
+        params = jax.tree.map(lambda x: jnp.asarray(x).astype(jnp.asarray(x).dtype), params)
         ret, length, _ = jax.device_get(evaluate["run"](params, None, robot_idx, eval_key))
         per_robot = ret.reshape(K, R).mean(axis=1)
         m = jax.device_get(log.metrics())
