@@ -25,6 +25,8 @@
 #   physics      MJX's forward stages timed one by one at the training batch (2048 envs)
 #   parity       the learning-parity runs A/B/C/D (experiments/learning_parity.sh; call again
 #                to resume them)
+#   brax         Brax's own PPO (experiments/brax_ppo.py, needs the [brax] extra) beside mmjax's
+#                MetaMorph and MLP at an equal budget of BRAX_BUDGET env steps, and their figure
 # "all" = env scaling model profile train baselines zeroshot (the accelerator sections).
 #
 # Variables: ROBOTS (training robots; default the unimals_100 benchmark files when present, else
@@ -34,7 +36,8 @@
 # PROFILE_SHAPES (profile: NxT shapes, default 2048x40; e.g. "2048x40 16384x5"), SEEDS
 # (baselines, default "0"), TRIALS (zeroshot, default 10), MAX_ENVS (zeroshot: envs per batch,
 # default 8192), ZS_RUN (the run zeroshot evaluates, default OUT/train_ft; e.g. OUT/baselines/metamorph/seed_0), TRAIN_FLAGS (more
-# `python -m mmjax.train` flags for train and baselines, e.g. "--model.matmul-dtype bfloat16").
+# `python -m mmjax.train` flags for train and baselines, e.g. "--model.matmul-dtype bfloat16"),
+# BRAX_BUDGET (brax, default 5242880: 64 iterations of the default preset, 16 Brax epochs of 4).
 # Timed pieces take a file lock (MMJAX_BENCH_LOCK) so that concurrent benchmark processes compile
 # together but never time together.
 set -euo pipefail
@@ -52,6 +55,7 @@ TRIALS=${TRIALS:-10}
 TRAIN_FLAGS=${TRAIN_FLAGS:-}
 MAX_ENVS=${MAX_ENVS:-8192}
 ZS_RUN=${ZS_RUN:-$OUT/train_ft}
+BRAX_BUDGET=${BRAX_BUDGET:-5242880}
 export MMJAX_BENCH_LOCK=${MMJAX_BENCH_LOCK:-$OUT/.bench.lock}
 export XLA_PYTHON_CLIENT_PREALLOCATE=${XLA_PYTHON_CLIENT_PREALLOCATE:-false}
 PY=${PYTHON:-python}
@@ -131,6 +135,14 @@ for section in "${sections[@]}"; do
       run baselines $PY experiments/sweep_baselines.py --variants metamorph mlp gnn nm --seeds $SEEDS \
         --parallel 4 --out "$OUT/baselines" -- --preset default --robots "$ROBOTS" --task ft \
         --total-steps "$BUDGET" $BASELINE_SHAPE --keep-checkpoints 1 $TRAIN_FLAGS ;;
+    brax)
+      # shellcheck disable=SC2086
+      run brax_mmjax $PY experiments/sweep_baselines.py --variants metamorph mlp --seeds 0 --out "$OUT/brax" -- \
+        --preset default --robots "$ROBOTS" --task ft --total-steps "$BRAX_BUDGET" --keep-checkpoints 1 $TRAIN_FLAGS
+      run brax_ppo $PY experiments/brax_ppo.py --robots "$ROBOTS" --task ft --num-timesteps "$BRAX_BUDGET" \
+        --num-evals 17 --seed 0 --out "$OUT/brax/brax_ppo/seed_0"
+      run brax_plot $PY -m mmjax.metrics compare "$OUT/brax/metamorph/seed_0" "$OUT/brax/mlp/seed_0" \
+        "$OUT/brax/brax_ppo/seed_0" --labels MetaMorph "mmjax MLP" "Brax PPO (MLP)" --out "$OUT/brax/brax_ppo_ft.png" ;;
     zeroshot)
       run zeroshot $PY experiments/zero_shot.py --runs "$ZS_RUN" --labels MetaMorph --task ft \
         --out "$OUT/zero_shot" --trials "$TRIALS" --per-robot 1 --with-train \
