@@ -40,6 +40,7 @@ LAYERS: list[str] = [
     "mmjax.checkpoint",
     "mmjax.metrics",
     "mmjax.model",
+    "mmjax.brax_env",
     "mmjax.ppo",
     "mmjax.policy",
     "mmjax.finetune",
