@@ -5,9 +5,9 @@ bookkeeping as the env reports it; Brax's own PPO trains it (experiments/brax_pp
 example of docs/env.md runs."""
 
 import csv
+import importlib.util
 import json
 import math
-import re
 import warnings
 from pathlib import Path
 
@@ -20,10 +20,47 @@ from mmjax.brax_env import UnimalEnv, flat_observation
 from mmjax.config import EnvConfig
 from mmjax.envs import make_env, template_for
 from mmjax.model import flat_mlp_input
+from side_by_side import Started, compile_together, selected
 from unimals.robot import load_robot
 
 HERE = Path(__file__).parent
 REPO = HERE.parent
+
+
+PPO_ARGS = ["--robots", str(HERE / "robots"), "--episode-length", "10", "--num-timesteps", "80", "--num-envs", "4",
+            "--unroll-length", "5", "--batch-size", "4", "--num-minibatches", "2", "--num-updates-per-batch", "1",
+            "--num-evals", "2", "--policy-hidden", "16", "--value-hidden", "16", "--eval-trials", "2",
+            "--num-brax-eval-envs", "4"]
+
+# Runs the python block of docs/env.md as it stands from the repository root and keeps what the
+# test reads of it.
+DOCS_RUNNER = r"""
+import re, sys
+from pathlib import Path
+import numpy as np
+text = Path("docs/env.md").read_text()
+blocks = re.findall(r"```python\n(.*?)```", text, re.S)
+assert blocks, "docs/env.md has no python block"
+scope = {}
+exec(compile(blocks[0], "docs/env.md", "exec"), scope)
+np.savez(sys.argv[1], episode_length=scope["env"].episode_length, **{k: np.asarray(scope[k]) for k in ("done", "ret", "robot")})
+"""
+
+
+@pytest.fixture(scope="module", autouse=True)
+def scripts(tmp_path_factory, request):
+    """The Brax PPO script and the docs example, started with the module as processes of their
+    own: they compile their programs beside the module's other tests."""
+    out = tmp_path_factory.mktemp("brax_scripts")
+    started = {}
+    if selected(request, "test_brax_ppo_trains_the_env_and_scores_it") and importlib.util.find_spec("brax"):
+        started["ppo"] = Started([str(REPO / "experiments" / "brax_ppo.py"), *PPO_ARGS, "--out", str(out / "run")],
+                                 out / "ppo")
+    if selected(request, "test_docs_env_example_runs"):
+        started["docs"] = Started(["-c", DOCS_RUNNER, str(out / "docs.npz")], out / "docs", cwd=REPO)
+    yield out, started
+    for s in started.values():
+        s.stop()
 
 
 @pytest.fixture(scope="module")
@@ -31,8 +68,12 @@ def robots():
     return [load_robot(HERE / "robots" / "xml" / "biped.xml"), load_robot(HERE / "robots" / "xml" / "chain.xml")]
 
 
-def test_bad_robot_probs_and_obs_are_one_line_errors(robots):
-    template = template_for(robots, EnvConfig(), "ft")
+@pytest.fixture(scope="module")
+def template(robots):
+    return template_for(robots, EnvConfig(), "ft")
+
+
+def test_bad_robot_probs_and_obs_are_one_line_errors(template):
     with pytest.raises(ValueError, match="robot_probs must be 2 non-negative numbers"):
         UnimalEnv(template, EnvConfig(), "ft", robot_probs=[1.0, -1.0])
     with pytest.raises(ValueError, match="robot_probs must be 2"):
@@ -42,7 +83,7 @@ def test_bad_robot_probs_and_obs_are_one_line_errors(robots):
 
 
 @pytest.mark.slow
-def test_vmapped_single_env_equals_batched_env(robots):
+def test_vmapped_single_env_equals_batched_env(template):
     """N single envs under vmap against the trainer's Env of N envs: same template, robots pinned
     to a mixed start [0, 1, 1, 0], the same actions; reset noise off and every new episode's robot
     drawn with probability 1 (robot 1), so both sides must do the same thing at every step,
@@ -51,7 +92,6 @@ def test_vmapped_single_env_equals_batched_env(robots):
     as the env reports it."""
     n, steps = 4, 12
     cfg = EnvConfig(episode_length=5, reset_noise=0.0)
-    template = template_for(robots, cfg, "ft")
     start = jnp.asarray([0, 1, 1, 0], jnp.int32)
     probs = jnp.asarray([0.0, 1.0])
     single = UnimalEnv(template, cfg, "ft", robot_probs=[0.0, 3.0])  # normalised by the env
@@ -92,6 +132,7 @@ def test_vmapped_single_env_equals_batched_env(robots):
         _, traj = jax.lax.scan(body, first, actions)
         return first, traj
 
+    compile_together((run_single,), (run_batched,))
     s0, s_last, s = run_single()
     b0, b = run_batched()
     close = lambda x, y, what: np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-5,  # noqa: E731
@@ -147,10 +188,10 @@ def test_vmapped_single_env_equals_batched_env(robots):
 
 
 @pytest.mark.slow
-def test_reset_draws_robots_from_probs(robots):
+def test_reset_draws_robots_from_probs(template):
     """reset(rng) draws each env's robot from robot_probs (1:3), with reset noise of its own; the
     observation's masks are its robot's rows of the template (reset_robot is checked above)."""
-    env = UnimalEnv(robots, EnvConfig(episode_length=10), "ft", robot_probs=[1.0, 3.0])
+    env = UnimalEnv(template, EnvConfig(episode_length=10), "ft", robot_probs=[1.0, 3.0])
     reset = jax.jit(jax.vmap(env.reset))
     keys = jax.random.split(jax.random.PRNGKey(7), 400)
     s = reset(keys)
@@ -167,8 +208,6 @@ def test_reset_draws_robots_from_probs(robots):
 
 
 def _script():
-    import importlib.util
-
     spec = importlib.util.spec_from_file_location("brax_ppo", REPO / "experiments" / "brax_ppo.py")
     script = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(script)
@@ -193,17 +232,14 @@ def test_device_put_replicated_stand_in_matches_jax():
 
 
 @pytest.mark.slow
-def test_brax_ppo_trains_the_env_and_scores_it(tmp_path):
+def test_brax_ppo_trains_the_env_and_scores_it(scripts):
     """experiments/brax_ppo.py, a few tiny iterations of Brax's own PPO: 4 envs x 20 steps of
     10-step episodes between the two rows of metrics.csv, scored as the trainer scores."""
     pytest.importorskip("brax")
-    script = _script()
-    out = tmp_path / "run"
-    rc = script.main(["--robots", str(HERE / "robots"), "--episode-length", "10", "--out", str(out),
-                      "--num-timesteps", "80", "--num-envs", "4", "--unroll-length", "5", "--batch-size", "4",
-                      "--num-minibatches", "2", "--num-updates-per-batch", "1", "--num-evals", "2",
-                      "--policy-hidden", "16", "--value-hidden", "16", "--eval-trials", "2"])
-    assert rc == 0
+    tmp, started = scripts
+    done = started["ppo"].wait(timeout=850)
+    assert done.returncode == 0, done.stderr[-3000:]
+    out = tmp / "run"
     with open(out / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
     val = lambda row, k: float(row[k]) if row[k] != "" else math.nan  # noqa: E731
@@ -224,15 +260,13 @@ def test_brax_ppo_trains_the_env_and_scores_it(tmp_path):
 
 
 @pytest.mark.slow
-def test_docs_env_example_runs(monkeypatch):
+def test_docs_env_example_runs(scripts):
     """The code block of docs/env.md, executed as it stands from the repository root."""
-    monkeypatch.chdir(REPO)
-    text = (REPO / "docs" / "env.md").read_text()
-    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
-    assert blocks, "docs/env.md has no python block"
-    scope: dict = {}
-    exec(compile(blocks[0], "docs/env.md", "exec"), scope)
-    done, ret, robot = (np.asarray(scope[k]) for k in ("done", "ret", "robot"))
+    tmp, started = scripts
+    done = started["docs"].wait(timeout=850)
+    assert done.returncode == 0, done.stderr[-3000:]
+    found = np.load(tmp / "docs.npz")
+    done, ret, robot = (found[k] for k in ("done", "ret", "robot"))
     steps, n = done.shape
-    assert (done > 0).sum() >= n * (steps // scope["env"].episode_length)  # every time limit at least
+    assert (done > 0).sum() >= n * (steps // int(found["episode_length"]))  # every time limit at least
     assert np.isfinite(ret[done > 0]).all() and set(np.unique(robot[done > 0])) <= {0, 1}

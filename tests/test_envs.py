@@ -15,6 +15,7 @@ from mmjax import physics
 from mmjax.envs import TOKEN_SLICES, EnvConfig, EnvError, make_env
 from mmjax.envs import observations as O
 from mmjax.envs import terrain as T
+from side_by_side import compile_together
 from unimals.robot import load_robot, native_mjcf
 
 HERE = Path(__file__).parent
@@ -25,19 +26,32 @@ def robots():
     return [load_robot(HERE / "robots" / "xml" / "biped.xml"), load_robot(HERE / "robots" / "xml" / "chain.xml")]
 
 
-@pytest.fixture(scope="module")
-def ft(robots):
-    env = make_env(robots, EnvConfig(), "ft", num_envs=4)
-    return env, jax.jit(env.reset), jax.jit(env.step)
-
-
-@pytest.fixture(scope="module")
-def vt(robots):
-    env = make_env(robots, EnvConfig(), "vt", num_envs=2)
-    return env, jax.jit(env.reset), jax.jit(env.step)
-
-
 HALF = jnp.asarray([0.5, 0.5])
+
+
+@pytest.fixture(scope="module")
+def envs(robots):
+    """(env, jitted reset, jitted step) of FT (4 envs) and VT (2 envs), the four programs
+    compiled side by side."""
+    made = {"ft": make_env(robots, EnvConfig(), "ft", num_envs=4), "vt": make_env(robots, EnvConfig(), "vt", num_envs=2)}
+    out, calls = {}, []
+    for task, env in made.items():
+        reset, step = jax.jit(env.reset), jax.jit(env.step)
+        state = jax.eval_shape(reset, jax.random.PRNGKey(0), HALF)
+        calls += [(reset, jax.random.PRNGKey(0), HALF), (step, state, jnp.zeros((env.num_envs, 24)), HALF)]
+        out[task] = (env, reset, step)
+    compile_together(*calls)
+    return out
+
+
+@pytest.fixture(scope="module")
+def ft(envs):
+    return envs["ft"]
+
+
+@pytest.fixture(scope="module")
+def vt(envs):
+    return envs["vt"]
 
 
 def _replace_data(state, **fields):

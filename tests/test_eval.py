@@ -5,8 +5,8 @@ its training state), `mmjax.eval` (pinned robots, first episodes, bootstrap CI),
 `mmjax.render` (a frame that is not blank, grid tiles that show their robots). CPU and tiny: one
 source checkpoint per module from a one-iteration toy-task run whose model has the real env's
 token layout (12 x 52), so its policy also drives the MJX env of the hand robots; MJX compiles:
-two evaluators (deterministic, with and without reset noise), a stochastic one and one
-trajectory recorder."""
+two evaluators (deterministic, with and without reset noise) and a stochastic one, side by
+side, and one trajectory recorder."""
 
 from __future__ import annotations
 
@@ -28,6 +28,7 @@ from mmjax.eval import EvalError, EvalResult, Evaluator, bootstrap_ci, load_robo
 from mmjax.finetune import init_from_checkpoint, named_leaves
 from mmjax.policy import PolicyError, load_policy, resolve_checkpoint
 from mmjax.render import tile
+from side_by_side import in_threads
 
 HERE = Path(__file__).parent
 REPO = HERE.parent
@@ -163,11 +164,31 @@ def test_robots_larger_than_the_model_are_refused(policy, capsys):
 # ----------------------------------------------------------------------------- evaluation
 
 
+def _with_env(policy, **env_fields):
+    """The policy with its run's env settings changed."""
+    cfg = policy.config
+    return dataclasses.replace(policy, config=dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, **env_fields)))
+
+
+@pytest.fixture(scope="module")
+def evaluators(policy):
+    """The evaluators of the tests below on the hand robots (4 envs), compiled side by side:
+    "noisy" (6-step episodes with the run's reset noise), and on an env whose every episode
+    starts at rest (no reset noise) and ends by a fall once the torso is at its standing height
+    h0 (fall ratio 1: landing from the 0.2 m spawn gap ends most episodes before the 20-step
+    time limit) "still", deterministic, and "stochastic". Values: (policy, env, evaluator)."""
+    noisy = make_eval_env(policy, load_robots_for(policy, HAND_ROBOTS), "ft", num_envs=4, episode_length=6)
+    p = _with_env(policy, reset_noise=0.0, fall_ratio=1.0)
+    still = make_eval_env(p, load_robots_for(p, HAND_ROBOTS), "ft", num_envs=4, episode_length=20)
+    made = {"noisy": (policy, noisy, Evaluator(policy, noisy)), "still": (p, still, Evaluator(p, still)),
+            "stochastic": (p, still, Evaluator(p, still, deterministic=False))}
+    in_threads(*((evaluator, 1) for _, _, evaluator in made.values()))
+    return made
+
+
 @pytest.mark.slow
-def test_evaluation_is_deterministic_and_pins_robots(policy):
-    robots = load_robots_for(policy, HAND_ROBOTS)
-    env = make_eval_env(policy, robots, "ft", num_envs=4, episode_length=6)
-    evaluator = Evaluator(policy, env)
+def test_evaluation_is_deterministic_and_pins_robots(evaluators):
+    _, _, evaluator = evaluators["noisy"]
     a = evaluator(trials=2, seed=0)
     b = evaluator(trials=2, seed=0)
     np.testing.assert_array_equal(a.returns, b.returns)
@@ -185,32 +206,15 @@ def test_evaluation_is_deterministic_and_pins_robots(policy):
     assert [r["robot"] for r in c.per_robot()] == ["biped", "chain"]
 
 
-def _with_env(policy, **env_fields):
-    """The policy with its run's env settings changed."""
-    cfg = policy.config
-    return dataclasses.replace(policy, config=dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, **env_fields)))
-
-
-@pytest.fixture(scope="module")
-def still(policy):
-    """(policy, env, deterministic evaluator) on the hand robots, 4 envs, 20-step episodes, where
-    every episode starts at rest (no reset noise) and ends by a fall once the torso is at its
-    standing height h0 (fall ratio 1: landing from the 0.2 m spawn gap ends most episodes
-    before the time limit)."""
-    p = _with_env(policy, reset_noise=0.0, fall_ratio=1.0)
-    env = make_eval_env(p, load_robots_for(p, HAND_ROBOTS), "ft", num_envs=4, episode_length=20)
-    return p, env, Evaluator(p, env)
-
-
 @pytest.mark.slow
-def test_reported_return_is_the_sum_of_the_first_episodes_raw_rewards(still):
+def test_reported_return_is_the_sum_of_the_first_episodes_raw_rewards(evaluators):
     """An evaluation episode's return is the sum of the env's raw rewards over that episode and
     its length the number of its steps: step by step in `rollout_trajectory` (every step's
     reward recorded until the first episode ends) against the evaluator's report (the env's
     running return at the episode's end). Without reset noise and with the mean action both
     replay the same episodes, whatever their keys; the episodes that end before the time
     limit check that nothing after the first episode counts."""
-    p, env, evaluator = still
+    p, env, evaluator = evaluators["still"]
     res = evaluator(trials=2, seed=0)
     np.testing.assert_array_equal(res.returns[:, 0], res.returns[:, 1])  # deterministic, no noise: equal trials
     traj = rollout_trajectory(p, env, [0, 0, 1, 1], steps=20, seed=3)
@@ -222,13 +226,12 @@ def test_reported_return_is_the_sum_of_the_first_episodes_raw_rewards(still):
 
 
 @pytest.mark.slow
-def test_stochastic_evaluation_samples_actions(still):
+def test_stochastic_evaluation_samples_actions(evaluators):
     """--stochastic samples actions: without reset noise the deterministic trials of a robot
     are equal (see above), the stochastic ones differ from each other and from them; the same
     seed repeats them, another seed does not."""
-    p, env, deterministic = still
-    det = deterministic(trials=2, seed=0)
-    evaluator = Evaluator(p, env, deterministic=False)
+    det = evaluators["still"][2](trials=2, seed=0)
+    evaluator = evaluators["stochastic"][2]
     a, b, c = evaluator(trials=2, seed=0), evaluator(trials=2, seed=0), evaluator(trials=2, seed=1)
     assert not a.deterministic and not a.summary()["deterministic"]
     np.testing.assert_array_equal(a.returns, b.returns)

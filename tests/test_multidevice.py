@@ -1,20 +1,21 @@
 """Data-parallel training (`mmjax.parallel`, `--devices`) on 4 virtual CPU devices.
 
 XLA_FLAGS=--xla_force_host_platform_device_count=4 only takes effect before JAX starts, so the
-multi-device checks run in one subprocess (`CHECKS`, compiled programs shared by all of them)
-that prints its findings as JSON; the tests below read them. On the toy task (no physics).
+multi-device checks run in subprocesses that print their findings as JSON, and the tests below
+read them: `CHECKS` on the toy task (no physics; compiled programs shared by all its checks) and
+`MJX_CHECKS` on the real env, started side by side.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+from side_by_side import Started, selected
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -266,16 +267,35 @@ res["actor_diff"] = max(diff(p4[k], p1[k]) for k in p1 if "/actor/" in k)
 print("RESULTS " + json.dumps(res))
 """
 
+
+FOUR_DEVICES = {"XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_PLATFORMS": "cpu"}
+
+
 @pytest.fixture(scope="module")
-def results(tmp_path_factory):
-    out = tmp_path_factory.mktemp("multidevice")
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu",
-               PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.run([sys.executable, "-c", CHECKS, str(out)], cwd=out, env=env, capture_output=True,
-                          text=True, timeout=600)
+def processes(tmp_path_factory, request):
+    """The check scripts of the selected tests, started at once on 4 virtual CPU devices: each
+    compiles one program at a time, so side by side they take both cores of the CI machine."""
+    env = dict(os.environ, **FOUR_DEVICES)
+    toy = tmp_path_factory.mktemp("multidevice")
+    procs = {"toy": Started(["-c", CHECKS, str(toy)], toy, env)}
+    if selected(request, "test_four_device_mjx_run_equals_one_device_run_of_the_same_batch"):
+        procs["mjx"] = Started(["-c", MJX_CHECKS, str(REPO / "tests" / "robots")],
+                               tmp_path_factory.mktemp("multidevice_mjx"), env)
+    yield procs
+    for p in procs.values():
+        p.stop()
+
+
+def _results(started: Started, timeout: int) -> dict:
+    proc = started.wait(timeout)
     assert proc.returncode == 0, proc.stderr[-4000:]
     line = [x for x in proc.stdout.splitlines() if x.startswith("RESULTS ")][-1]
     return json.loads(line[len("RESULTS "):])
+
+
+@pytest.fixture(scope="module")
+def results(processes):
+    return _results(processes["toy"], 900)
 
 
 def test_statistics_merged_across_devices_equal_concatenated_data(results):
@@ -326,17 +346,9 @@ def test_bad_device_counts_are_refused(results, capsys):
     assert "--devices 64: only" in capsys.readouterr().err
 
 
-
 @pytest.fixture(scope="module")
-def mjx_results(tmp_path_factory):
-    out = tmp_path_factory.mktemp("multidevice_mjx")
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu",
-               PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.run([sys.executable, "-c", MJX_CHECKS, str(REPO / "tests" / "robots")], cwd=out, env=env,
-                          capture_output=True, text=True, timeout=900)
-    assert proc.returncode == 0, proc.stderr[-4000:]
-    line = [x for x in proc.stdout.splitlines() if x.startswith("RESULTS ")][-1]
-    return json.loads(line[len("RESULTS "):])
+def mjx_results(processes):
+    return _results(processes["mjx"], 900)
 
 
 @pytest.mark.slow

@@ -1,9 +1,9 @@
 """Fixed-seed training runs against their recorded metrics: the trainer's numbers may only change
 when what it computes is meant to change.
 
-Each run goes through the command line (`mmjax.train.main`), so the test does not depend on the
-trainer's internal API, and compares every recorded column of metrics.csv (all but the
-wall-clock ones) iteration by iteration. The recordings (tests/regression/NAME.json, with the
+Each run goes through the command line (`python -m mmjax.train`, the runs side by side), so the
+test does not depend on the trainer's internal API, and compares every recorded column of
+metrics.csv (all but the wall-clock ones) iteration by iteration. The recordings (tests/regression/NAME.json, with the
 JAX and MJX versions that made them) were taken on the CPU; XLA of another version may round
 differently, so with other versions the comparison is skipped. To re-record after an
 intended change: ``python tests/test_regression.py`` (and say why in the commit).
@@ -18,6 +18,8 @@ import sys
 from pathlib import Path
 
 import pytest
+
+from side_by_side import Started
 
 HERE = Path(__file__).resolve().parent
 RECORDED = HERE / "regression"
@@ -42,16 +44,23 @@ RUNS = {
 }
 
 
-def run_metrics(name: str, out: Path) -> list[dict]:
-    from mmjax import train
+def _args(name: str, out: Path) -> list[str]:
+    return [*RUNS[name], "--out", str(out / name), "--progress", "False", "--tensorboard", "False",
+            "--checkpoint-every", "100"]
+
+
+def _metrics(run_dir: Path) -> list[dict]:
     from mmjax.metrics import read_csv
 
-    run_dir = out / name
-    args = [*RUNS[name], "--out", str(run_dir), "--progress", "False", "--tensorboard", "False",
-            "--checkpoint-every", "100"]
-    assert train.main(args) == 0
     _, rows = read_csv(run_dir / "metrics.csv")
     return [{k: v for k, v in r.items() if k not in TIMING} for r in rows]
+
+
+def run_metrics(name: str, out: Path) -> list[dict]:
+    from mmjax import train
+
+    assert train.main(_args(name, out)) == 0
+    return _metrics(out / name)
 
 
 def _versions() -> dict:
@@ -65,15 +74,31 @@ def _close(a, b) -> bool:
     return abs(a - b) <= ATOL + RTOL * abs(b)
 
 
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory, request):
+    """The selected runs, started at once as `python -m mmjax.train` processes: each compiles one
+    program at a time, so side by side they take both cores of the CI machine."""
+    out = tmp_path_factory.mktemp("regression")
+    names = {item.callspec.params["name"] for item in request.session.items
+             if item.originalname == "test_recorded_metrics"}
+    started = {name: Started(["-m", "mmjax.train", *_args(name, out)], out / f"{name}.log") for name in sorted(names)}
+    yield out, started
+    for s in started.values():
+        s.stop()
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", list(RUNS))
-def test_recorded_metrics(name, tmp_path):
+def test_recorded_metrics(name, runs):
     recorded = json.loads((RECORDED / f"{name}.json").read_text())
     versions = _versions()
     if any(recorded[k] != v for k, v in versions.items()):
         pytest.skip(f"recorded under {', '.join(f'{k} {recorded[k]}' for k in versions)}; here {versions}")
     assert recorded["args"] == list(RUNS[name]), "the run's arguments changed: re-record"
-    rows = run_metrics(name, tmp_path)
+    out, started = runs
+    done = started[name].wait(timeout=850)
+    assert done.returncode == 0, done.stderr[-3000:]
+    rows = _metrics(out / name)
     assert len(rows) == len(recorded["rows"])
     for got, want in zip(rows, recorded["rows"]):
         missing = sorted(set(want) - set(got))

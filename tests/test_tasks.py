@@ -17,6 +17,7 @@ import pytest
 from mmjax.config import EnvConfig
 from mmjax.envs import make_env
 from mmjax.envs import terrain as T
+from side_by_side import compile_together
 from unimals.robot import load_robot
 
 HERE = Path(__file__).parent
@@ -29,20 +30,30 @@ def robots():
     return [load_robot(HERE / "robots" / "xml" / "biped.xml"), load_robot(HERE / "robots" / "xml" / "chain.xml")]
 
 
-def _compiled(robots, task, num_envs, **config):
-    env = make_env(robots, EnvConfig(**config), task, num_envs)
-    return env, jax.jit(env.reset), jax.jit(env.step)
+@pytest.fixture(scope="module")
+def envs(robots):
+    """The obstacle task's env (2 envs with a budget of one new terrain per step, so two envs
+    ending at once share it) and the escape bowl's (4 envs), with their reset and step compiled
+    side by side."""
+    made = {"obstacles": make_env(robots, EnvConfig(max_terrain_resets=1), "obstacles", 2),
+            "escape": make_env(robots, EnvConfig(), "escape", 4)}
+    calls = []
+    for env in made.values():
+        reset, step = jax.jit(env.reset), jax.jit(env.step)
+        state = jax.eval_shape(reset, jax.random.PRNGKey(0), HALF)
+        calls += [(reset, jax.random.PRNGKey(0), HALF), (step, state, jnp.zeros((env.num_envs, 24)), HALF)]
+    compile_together(*calls)
+    return {task: (env, calls[2 * i][0], calls[2 * i + 1][0]) for i, (task, env) in enumerate(made.items())}
 
 
 @pytest.fixture(scope="module")
-def obstacles(robots):
-    """2 envs with a budget of one new terrain per step (so two envs ending at once share it)."""
-    return _compiled(robots, "obstacles", 2, max_terrain_resets=1)
+def obstacles(envs):
+    return envs["obstacles"]
 
 
 @pytest.fixture(scope="module")
-def escape(robots):
-    return _compiled(robots, "escape", 4)
+def escape(envs):
+    return envs["escape"]
 
 
 def _heights(spec, data) -> np.ndarray:

@@ -23,6 +23,7 @@ from mmjax import train
 from mmjax.checkpoint import Checkpointer
 from mmjax.metrics import TIMING_COLUMNS, MetricsLogger, read_csv
 from mmjax.rollout import episode_metrics, init_episode_stats, update_episode_stats, window_means
+from side_by_side import Started, selected
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -392,9 +393,30 @@ def test_real_env_smoke_with_spread_phases_and_periodic_evaluation(tmp_path):
     assert np.isfinite(rows[1]["reference_mean_return"])
 
 
+TERRAIN_ITERATIONS = 3
+
+
+@pytest.fixture(scope="module", autouse=True)
+def terrain_first_session(tmp_path_factory, request):
+    """The first session of `test_run_on_terrain_resumes_exactly`, started with the module: its
+    compile of the real env's iteration runs in a subprocess beside the module's toy tests."""
+    if not selected(request, "test_run_on_terrain_resumes_exactly"):
+        yield None
+        return
+    tmp = tmp_path_factory.mktemp("terrain")
+    out, env = tmp / "run", dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(tmp / "jax_cache"))
+    args = ["--preset", "smoke", "--task", "cylinders", "--robots", str(REPO / "tests" / "robots"), "--envs", "2",
+            "--ppo.rollout-steps", "4", "--total-steps", str(2 * 4 * TERRAIN_ITERATIONS), "--ppo.epochs", "1",
+            "--ppo.minibatch-size", "8", "--env.episode-length", "6", "--checkpoint-every", "1", "--out", str(out),
+            "--progress", "False", "--tensorboard", "False"]
+    first = Started(["-m", "mmjax.train", *args], tmp / "first", env, cwd=tmp)
+    yield tmp, out, env, first
+    first.stop()
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(1500)
-def test_run_on_terrain_resumes_exactly(tmp_path):
+def test_run_on_terrain_resumes_exactly(terrain_first_session):
     """The real env with terrain (the cylinder task: MJX state with contacts and solver warm
     start, one terrain array per env, episodes mid-way and the env's PRNG key in the checkpoint):
     a run that loses everything after its first checkpoint (its later checkpoints deleted, as
@@ -403,30 +425,21 @@ def test_run_on_terrain_resumes_exactly(tmp_path):
     iteration) are cut by the checkpoint and end, with a new robot and terrain drawn, after the
     resume. Both sessions are processes of `python -m mmjax.train` sharing a JAX compilation
     cache, so the second loads the compiled iteration instead of compiling it again."""
-    out = tmp_path / "run"
-    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""),
-               JAX_COMPILATION_CACHE_DIR=str(tmp_path / "jax_cache"))
-    iterations = 3
-    args = ["--preset", "smoke", "--task", "cylinders", "--robots", str(REPO / "tests" / "robots"), "--envs", "2",
-            "--ppo.rollout-steps", "4", "--total-steps", str(2 * 4 * iterations), "--ppo.epochs", "1",
-            "--ppo.minibatch-size", "8", "--env.episode-length", "6", "--checkpoint-every", "1", "--out", str(out),
-            "--progress", "False", "--tensorboard", "False"]
-    first = subprocess.run([sys.executable, "-m", "mmjax.train", *args], cwd=tmp_path, env=env, capture_output=True,
-                           text=True, timeout=1200)
-    assert first.returncode == 0, first.stderr[-3000:]
+    tmp, out, env, first = terrain_first_session
+    done = first.wait(timeout=1200)
+    assert done.returncode == 0, done.stderr[-3000:]
     _, rows = read_csv(out / "metrics.csv")
-    assert [r["iteration"] for r in rows] == list(range(1, iterations + 1))
+    assert [r["iteration"] for r in rows] == list(range(1, TERRAIN_ITERATIONS + 1))
     assert sum(r["episodes"] for r in rows) >= 2 and all(np.isfinite(r["loss"]) for r in rows)  # limit at step 6
-    for step in range(2, iterations + 1):
+    for step in range(2, TERRAIN_ITERATIONS + 1):
         shutil.rmtree(out / "checkpoints" / str(step))
-    resumed = subprocess.run([sys.executable, "-m", "mmjax.train", "--resume", str(out)], cwd=tmp_path, env=env,
-                             capture_output=True, text=True, timeout=1200)
+    resumed = Started(["-m", "mmjax.train", "--resume", str(out)], tmp / "second", env, cwd=tmp).wait(timeout=1200)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert "resumed from checkpoint 1" in resumed.stdout
     _, again = read_csv(out / "metrics.csv")
     same_rows(rows, again)
     sessions = json.loads((out / "summary.json").read_text())
-    assert [s["iterations"] for s in sessions] == [[0, iterations], [1, iterations]]
+    assert [s["iterations"] for s in sessions] == [[0, TERRAIN_ITERATIONS], [1, TERRAIN_ITERATIONS]]
     assert sessions[1]["compile_s"] < sessions[0]["compile_s"]  # loaded from the cache
 
 
