@@ -257,9 +257,9 @@ def test_confidence_interval_is_over_robot_means():
 
 @pytest.fixture(scope="module")
 def hfield_run(tmp_path_factory) -> Path:
-    """A toy-task run whose model takes a 6-number heightmap."""
+    """A toy-task run whose model takes a heightmap (the toy env's: 6 numbers)."""
     out = tmp_path_factory.mktemp("eval_hfield") / "run"
-    args = toy_args(out) + ["--model.ext-mix", "late", "--model.hfield-dim", "6", "--model.ext-hidden-dims", "8"]
+    args = toy_args(out) + ["--model.ext-mix", "late", "--model.ext-hidden-dims", "8"]
     assert train.main(args) == 0
     return out
 
