@@ -411,11 +411,26 @@ def _unify_bounds(models: list[mjx.Model]) -> list[mjx.Model]:
     return [mx.replace(_impl=i.replace(geom_rbound_hfield=bound)) for mx, i in zip(models, impls)]
 
 
-def _static_differences(a, b) -> list[str]:
+def _same_static(x, y) -> bool:
+    """Equality of static model values, elementwise through tuples and dataclasses of arrays
+    (Warp's models hold tuples of tile sets)."""
+    if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
+        return np.shape(x) == np.shape(y) and np.array_equal(x, y)
+    if isinstance(x, tuple):
+        return isinstance(y, tuple) and len(x) == len(y) and all(_same_static(u, v) for u, v in zip(x, y))
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return type(x) is type(y) and all(_same_static(getattr(x, f.name), getattr(y, f.name))
+                                          for f in dataclasses.fields(x))
+    return x == y
+
+
+def static_differences(a, b) -> list[str]:
+    """Names of the static (untraced) fields in which two put models differ; ``_impl.NAME`` for
+    the backend's own fields."""
     diffs = []
     for f in dataclasses.fields(a):
         if f.name == "_impl":
-            diffs += [f"_impl.{n}" for n in _static_differences(a._impl, b._impl)
+            diffs += [f"_impl.{n}" for n in static_differences(a._impl, b._impl)
                       if n != "geom_rbound_hfield"]
             continue
         x, y = getattr(a, f.name), getattr(b, f.name)
@@ -423,7 +438,7 @@ def _static_differences(a, b) -> list[str]:
             if x.shape != y.shape or not np.array_equal(x, y):
                 diffs.append(f.name)
         elif isinstance(x, (int, str, bytes, tuple)) and not isinstance(x, jax.Array):
-            if x != y:
+            if not _same_static(x, y):
                 diffs.append(f.name)
     return diffs
 
@@ -547,7 +562,7 @@ def build_template(
         m = compile_robot(layout, robot, slots)
         mx = _put(m)
         if mx_models:
-            diffs = _static_differences(mx_models[0], mx)
+            diffs = static_differences(mx_models[0], mx)
             if diffs:
                 raise TemplateError(
                     f"{robot.path}: compiled template differs from the first robot's in static "
