@@ -272,6 +272,14 @@ class EnvConfig:
     the GPU far less accurate than on the CPU (BENCHMARKS.md, "Physics precision on the GPU").
     The policy's matmuls are set separately (``ModelConfig.matmul_dtype``)."""
 
+    physics_backend: Literal["jax", "warp"] = "jax"
+    """MJX backend that steps the env (`mmjax.physics`). "jax": MJX's JAX pipeline, the one the
+    equivalence check verifies in float64. "warp": MJX's Warp backend (``pip install
+    'mmjax[warp]'``; float32, its kernels compiled by Warp on first use and cached on disk),
+    checked against MuJoCo C by ``python -m mmjax.template check --backend warp``; flat terrain
+    only (Warp shares one height field among all envs, where terrain tasks give every env its
+    own)."""
+
     renormalize_reset_quat: bool = True
     """The original adds the reset noise to the torso quaternion and does not renormalise it.
     True: the quaternion is renormalised after the noise."""
@@ -474,8 +482,9 @@ DERIVED_BEFORE = {"env": ("task", "num_envs"), "balance": ("max_episode_length",
                   "model": ("token_dim", "hfield_dim", "num_robots")}
 # Settings a run saved before they existed took these values, not today's defaults: one device
 # before --devices, MuJoCo's 50 line-search iterations before env.ls_iterations, JAX's own
-# matmul precision before env.physics_precision.
-ADDED_LATER = {("train", "devices"): 1, ("env", "ls_iterations"): 50, ("env", "physics_precision"): "default"}
+# matmul precision before env.physics_precision, MJX's JAX backend before env.physics_backend.
+ADDED_LATER = {("train", "devices"): 1, ("env", "ls_iterations"): 50, ("env", "physics_precision"): "default",
+               ("env", "physics_backend"): "jax"}
 
 
 class ConfigFileError(UserError):

@@ -24,15 +24,19 @@ the same errors in float32, and the divergence of a 50-control-step rollout from
 under the same random actions, against plain C (contact events make long rollouts chaotic).
 
 The physics checked is the trainer's own: `mmjax.physics.forward` and `mmjax.physics.step`,
-the functions every env steps through.
+the functions every env steps through, on either MJX backend (``backend``, as the env's
+``EnvConfig.physics_backend``). Warp computes in float32 only: with ``backend="warp"`` the
+pass criteria apply to its float32 results with the float32 tolerance ``TOL_F32`` (the
+float32 columns then repeat them), and MuJoCo C stays float64.
 
-Command line: ``python -m mmjax.template check ROBOT_DIR [--limit N] [--json]`` (the same as
-``python -m mmjax.equivalence check ...``).
+Command line: ``python -m mmjax.template check ROBOT_DIR [--limit N] [--backend jax|warp] [--json]``
+(the same as ``python -m mmjax.equivalence check ...``).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import sys
@@ -44,6 +48,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from mujoco import mjx
 from rich.console import Console
 from rich.table import Table
 from tqdm import tqdm
@@ -54,6 +59,10 @@ from mmjax.template import build_template
 from unimals.robot import load_robot_dir, native_mjcf
 
 TOL = 1e-6
+# Warp's float32 against C's float64: float32 rounding (6e-8) grown by the contact solve stays
+# orders of magnitude below what a wrong model field does (one robot's masses or gears given to
+# another: relative errors of 1e-2 to 1); BENCHMARKS.md, "MJX's Warp backend (issue 20)".
+TOL_F32 = 1e-3
 SOLVER_TOLERANCE = 1e-10  # both sides solve the contact problem this tightly for the check
 GEOMETRY_TOL = 1e-4  # MJX regularises segment closest points by 1e-6 (distances move by ~1e-6 m)
 
@@ -227,19 +236,58 @@ def native_ctrl_map(template, k: int, native) -> np.ndarray:
 
 
 def _contacts(d):
-    """One env's contact arrays (distance, point, frame, geom pair, active) of `mjx.Data`."""
-    c = d._impl.contact
-    return c.dist, c.pos, c.frame.reshape(c.frame.shape[:-2] + (9,)), c.geom, c.dist < c.includemargin
+    """The contact arrays (distance, point, frame, geom pair, active) of a batch's `mjx.Data`
+    after a step (those of the state it started from): on JAX per env, (N, C, ...); on Warp one
+    buffer that all envs share, (A, ...), plus each entry's env (entries past the count are
+    stale)."""
+    if d.impl != mjx.Impl.WARP:
+        c = d._impl.contact
+        return c.dist, c.pos, c.frame.reshape(c.frame.shape[:-2] + (9,)), c.geom, c.dist < c.includemargin
+    w = d._impl
+    dist, frame = w.contact__dist, w.contact__frame
+    active = (dist < w.contact__includemargin) & (jnp.arange(dist.shape[0]) < w.nacon[0])
+    return dist, w.contact__pos, frame.reshape(frame.shape[:-2] + (9,)), w.contact__geom, active, w.contact__worldid
+
+
+def _per_env_contacts(cons, num_envs: int, backend: str):
+    """The contacts of `_contacts` of every substep, (F, ...) each, as per-env arrays
+    (N, F, C, ...): Warp's shared buffer split by env (C: the most any env has, padded with
+    inactive entries); JAX's arrays are per env already."""
+    cons = [np.asarray(c) for c in cons]
+    if backend == "jax":
+        return [np.moveaxis(c, 0, 1) for c in cons]
+    *fields, active, world = cons
+    F = active.shape[0]
+    sub, entry = np.nonzero(active)  # in buffer order within each substep
+    env = world[sub, entry]
+    group = env * F + sub
+    order = np.argsort(group, kind="stable")
+    slot = np.empty(len(order), int)  # each entry's index among its env's contacts of its substep
+    slot[order] = np.arange(len(order)) - np.searchsorted(group[order], group[order])
+    shape = (num_envs, F, int(slot.max(initial=0)) + 1)
+    out = []
+    for x in fields:
+        o = np.zeros(shape + x.shape[2:], x.dtype)
+        o[env, sub, slot] = x[sub, entry]
+        out.append(o)
+    is_active = np.zeros(shape, bool)
+    is_active[env, sub, slot] = True
+    return out + [is_active]
 
 
 def _template_programs(frame_skip: int):
     """(qacc after forward dynamics, qpos and qvel after one control step, the contacts of
     every substep's start state) of each env: the trainer's `physics.forward` and
-    `physics.step`, jitted."""
+    `physics.step` (``frame_skip`` steps of one substep each, read between them), jitted."""
 
     def fwd_and_step(stacked, robot_idx, data):
         qacc = physics.forward(stacked, robot_idx, data).qacc
-        d, cons = physics.step(stacked, robot_idx, data, data.ctrl, frame_skip, trace=_contacts)
+
+        def substep(d, _):
+            d = physics.step(stacked, robot_idx, d, d.ctrl, 1)
+            return d, _contacts(d)
+
+        d, cons = jax.lax.scan(substep, data, None, length=frame_skip)
         return qacc, d.qpos, d.qvel, cons
 
     return jax.jit(fwd_and_step)
@@ -264,13 +312,14 @@ def check_template(
     num_states: int = 20,
     seed: int = 0,
     frame_skip: int = 4,
-    tol: float = TOL,
+    tol: float | None = None,
     geometry_tol: float = GEOMETRY_TOL,
     float32: bool = True,
     rollout_steps: int = 50,
     solver_tolerance: float | None = SOLVER_TOLERANCE,
     ls_iterations: int | None = None,
     physics_precision: str = "highest",
+    backend: str = "jax",
     progress: bool = False,
 ) -> list[RobotResult]:
     """Compares every robot of ``template`` with native MuJoCo (see the module docstring).
@@ -281,16 +330,19 @@ def check_template(
     caps the template's line-search iterations (None: MuJoCo's 50; MuJoCo C keeps its own),
     to check that a cap changes nothing. ``physics_precision`` is the matmul precision of the
     float32 figures, as the env's ``EnvConfig.physics_precision`` (the float64 run is exact
-    whatever it is)."""
+    whatever it is). ``backend`` is the MJX backend checked; "warp" runs in float32 only, and
+    its results are checked against ``tol`` (None: ``TOL`` on JAX, ``TOL_F32`` on Warp)."""
     if jnp.zeros(()).dtype != jnp.float64:
         raise RuntimeError("check_template needs float64: set jax_enable_x64")
+    if tol is None:
+        tol = tolerance(backend)
     lay, maps = template.layout, template.maps
     K, S = template.num_robots, num_states
     rng = np.random.default_rng(seed)
     m0 = template.mj_model
     if ls_iterations is not None and ls_iterations < 1:
         raise ValueError(f"ls_iterations must be positive, got {ls_iterations}")
-    stacked = physics.prepare(template, ls_iterations=ls_iterations, tolerance=solver_tolerance)
+    stacked = physics.prepare(template, ls_iterations=ls_iterations, tolerance=solver_tolerance, backend=backend)
     natives, samples, index = [], [], []
     qpos_t, qvel_t, ctrl_t = np.zeros((K, S, m0.nq)), np.zeros((K, S, m0.nv)), np.zeros((K, S, m0.nu))
     for k, robot in enumerate(template.robots):
@@ -312,19 +364,25 @@ def check_template(
     def run(dtype):
         cast = lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x  # noqa: E731
         robot_idx = jnp.asarray(np.repeat(np.arange(K), S), jnp.int32)
-        data = jax.tree.map(cast, physics.batch_data(template, K * S)).replace(
+        data = jax.tree.map(cast, physics.batch_data(template, K * S, backend)).replace(
             qpos=jnp.asarray(qpos_t.reshape(K * S, -1), dtype),
             qvel=jnp.asarray(qvel_t.reshape(K * S, -1), dtype),
             ctrl=jnp.asarray(ctrl_t.reshape(K * S, -1), dtype),
         )
         qacc, qpos, qvel, cons = program(jax.tree.map(cast, stacked), robot_idx, data)
         split = lambda x: np.asarray(x).reshape((K, S) + x.shape[1:])  # noqa: E731
-        return split(qacc), split(qpos), split(qvel), [split(c) for c in cons]
+        return split(qacc), split(qpos), split(qvel), [split(c) for c in _per_env_contacts(cons, K * S, backend)]
 
-    qacc64, qpos64, qvel64, cons = run(jnp.float64)
-    if float32:
-        with jax.enable_x64(False), warnings.catch_warnings(), physics.matmul_precision(physics_precision):  # MJX's float32 constants too
-            warnings.simplefilter("ignore", UserWarning)  # int64 index fields become int32
+    # *_x: the results checked against C, float64 on JAX; Warp has float32 only, whose results
+    # are then both the checked ones and the float32 figures
+    if backend == "warp":
+        with _float32(physics_precision):
+            qacc_x, qpos_x, qvel_x, cons = run(jnp.float32)
+        qacc32, qpos32 = qacc_x, qpos_x
+    else:
+        qacc_x, qpos_x, qvel_x, cons = run(jnp.float64)
+    if float32 and backend != "warp":
+        with _float32(physics_precision):
             qacc32, qpos32, _, _ = run(jnp.float32)
 
     iterator = tqdm(range(K), desc="native MuJoCo reference", file=sys.stderr, disable=not progress)
@@ -338,19 +396,19 @@ def check_template(
             name=template.robots[k].name,
             bodies=len(template.robots[k].limbs),
             dof=template.robots[k].dof,
-            qacc_err=float(_rel(qacc64[k][:, va], ref["qacc"]).max()),
-            qpos_err=float(_rel(qpos64[k][:, qa], ref["qpos"]).max()),
-            qvel_err=float(_rel(qvel64[k][:, va], ref["qvel"]).max()),
-            ghost_qacc=float(np.abs(qacc64[k][:, ghost_v]).max()) if len(ghost_v) else 0.0,
+            qacc_err=float(_rel(qacc_x[k][:, va], ref["qacc"]).max()),
+            qpos_err=float(_rel(qpos_x[k][:, qa], ref["qpos"]).max()),
+            qvel_err=float(_rel(qvel_x[k][:, va], ref["qvel"]).max()),
+            ghost_qacc=float(np.abs(qacc_x[k][:, ghost_v]).max()) if len(ghost_v) else 0.0,
             same_contacts=bool((ref["unmatched"] <= geometry_tol).all()),
             threshold_contacts=int((ref["unmatched"] >= 0).sum()),
             dist_err=float(ref["geometry"][:, 0].max()),
             normal_err=float(ref["geometry"][:, 1].max()),
             point_err=float(ref["geometry"][:, 2].max()),
             contact_fraction=float(np.mean(ref["ncon"] > 0)),
-            qacc_err_plain_c=float(_rel(qacc64[k][:, va], plain["qacc"]).max()),
+            qacc_err_plain_c=float(_rel(qacc_x[k][:, va], plain["qacc"]).max()),
         )
-        if float32:
+        if float32 or backend == "warp":
             r.qacc_err_f32 = float(_rel(qacc32[k][:, va], ref["qacc"]).max())
             r.qpos_err_f32 = float(_rel(qpos32[k][:, qa], ref["qpos"]).max())
         r.passed = bool(
@@ -359,15 +417,30 @@ def check_template(
         )
         results.append(r)
     if rollout_steps:
-        div = _rollout_divergence(template, stacked, natives, index, rollout_steps, frame_skip, rng)
+        with _float32(physics_precision) if backend == "warp" else contextlib.nullcontext():
+            div = _rollout_divergence(template, stacked, natives, index, rollout_steps, frame_skip, rng, backend)
         for r, x in zip(results, div):
             r.rollout_qpos_div = float(x)
     return results
 
 
-def _rollout_divergence(template, stacked, natives, index, steps, frame_skip, rng):
+@contextlib.contextmanager
+def _float32(physics_precision: str):
+    """The context of a float32 run: JAX without x64 (MJX's own constants in float32 too) and
+    the matmul precision of the env's physics."""
+    with jax.enable_x64(False), warnings.catch_warnings(), physics.matmul_precision(physics_precision):
+        warnings.simplefilter("ignore", UserWarning)  # int64 index fields become int32
+        yield
+
+
+def tolerance(backend: str) -> float:
+    """The pass tolerance of a backend's results: float64 on JAX, float32 on Warp."""
+    return TOL if backend == "jax" else TOL_F32
+
+
+def _rollout_divergence(template, stacked, natives, index, steps, frame_skip, rng, backend="jax"):
     """Max |qpos| difference over a rollout of ``steps`` control steps from the rest pose with
-    the same random actions, template (float64) vs native."""
+    the same random actions, template (float64; Warp: float32) vs native."""
     K = template.num_robots
     m0 = template.mj_model
     qpos0 = np.zeros((K, m0.nq))
@@ -392,7 +465,8 @@ def _rollout_divergence(template, stacked, natives, index, steps, frame_skip, rn
         qpos0[k][qa] = native.qpos0
         ctrls_t[k][:, cm] = ctrl
     program = _rollout_program(frame_skip)
-    data = physics.batch_data(template, K).replace(qpos=jnp.asarray(qpos0))
+    data = physics.batch_data(template, K, backend)
+    data = data.replace(qpos=jnp.asarray(qpos0, data.qpos.dtype))
     qpos = program(stacked, jnp.arange(K, dtype=jnp.int32), data, jnp.asarray(ctrls_t.transpose(1, 0, 2)))
     traj_t = np.asarray(qpos).transpose(1, 0, 2)  # (K, steps, nq)
     out = np.zeros(K)
@@ -405,8 +479,10 @@ def _rollout_divergence(template, stacked, natives, index, steps, frame_skip, rn
 # ----------------------------------------------------------------------------- command line
 
 
-def _print_table(results: list[RobotResult], summary: dict, wall: float):
-    table = Table(title="padded template (MJX) vs native MuJoCo (C); float64 pass criteria, the rest are figures")
+def _print_table(results: list[RobotResult], summary: dict, wall: float, backend: str = "jax", tol: float = TOL):
+    precision = "float64" if backend == "jax" else "float32"
+    table = Table(title=f"padded template (MJX, {backend} backend) vs native MuJoCo (C); {precision} pass criteria, "
+                        "the rest are figures")
     cols = ("robot", "bodies", "dof", "qacc", "qpos", "qvel", "ghost qacc", "contacts", "dist",
             "normal", "point", "touching", "qacc plain C", "qacc f32", "qpos f32", "rollout50 |dq|", "pass")
     for col in cols:
@@ -429,7 +505,7 @@ def _print_table(results: list[RobotResult], summary: dict, wall: float):
     )
     worst = lambda f: max(getattr(r, f) for r in results)  # noqa: E731
     console.print(
-        f"{n_pass}/{len(results)} robots pass (tol {TOL:g}, contact distance {GEOMETRY_TOL:g} m); worst float64 qacc "
+        f"{n_pass}/{len(results)} robots pass (tol {tol:g}, contact distance {GEOMETRY_TOL:g} m); worst {precision} qacc "
         f"{worst('qacc_err'):.1e}, qpos {worst('qpos_err'):.1e}, qvel {worst('qvel_err'):.1e}, contact distance "
         f"{worst('dist_err'):.1e} m; figures: contact normal {worst('normal_err'):.1e}, qacc vs plain C {worst('qacc_err_plain_c'):.1e}, float32 qacc "
         f"{worst('qacc_err_f32'):.1e}, 50-step rollout |dqpos| {worst('rollout_qpos_div'):.1e}; wall time {wall:.1f} s"
@@ -455,6 +531,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--drop-exclusions", action="store_true", help="the reference's contact rule")
     p.add_argument("--physics-precision", choices=("default", "high", "highest"), default="highest",
                    help="matmul precision of the float32 figures (the env's setting; default = JAX's, TF32 on GPUs)")
+    p.add_argument("--backend", choices=physics.BACKENDS, default="jax",
+                   help="MJX backend of the template (the env's --env.physics-backend); warp: float32 only, "
+                        f"pass tolerance {TOL_F32:g}")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.add_argument("--max-limbs", type=int, default=12, help="tokens per robot, torso included")
     info = sub.add_parser("info", help="print the template's padding report")
@@ -462,19 +541,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     info.add_argument("--limit", type=int, default=None)
     info.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    with jax.enable_x64(True):  # scoped: callers in the same process keep their setting
-        return _run(args)
+    # scoped: callers in the same process keep their setting; with --json, what libraries print
+    # (Warp's start-up and kernel-compile lines) goes to stderr, so stdout holds the JSON only
+    out = sys.stdout
+    with jax.enable_x64(True), contextlib.redirect_stdout(sys.stderr if args.json else out):
+        return _run(args, out)
 
 
-def _run(args) -> int:
+def _run(args, out) -> int:
     t0 = time.time()
     robots = load_robot_dir(args.robot_dir, limit=args.limit, max_limbs=getattr(args, "max_limbs", 12))
     template = build_template(robots, keep_exclusions=not getattr(args, "drop_exclusions", False),
                               progress=not args.json)
     summary = template.summary()
     if args.command == "info":
-        print(json.dumps(summary, indent=2) if args.json else "\n".join(f"{k}: {v}" for k, v in summary.items()))
+        print(json.dumps(summary, indent=2) if args.json else "\n".join(f"{k}: {v}" for k, v in summary.items()),
+              file=out)
         return 0
+    physics.check_backend(args.backend)
     if args.states < 1:
         print("error: --states must be positive", file=sys.stderr)
         return 2
@@ -491,13 +575,15 @@ def _run(args) -> int:
         rollout_steps=args.rollout_steps,
         solver_tolerance=args.solver_tolerance,
         ls_iterations=args.ls_iterations,
+        backend=args.backend,
         progress=not args.json,
     )
     wall = time.time() - t0
     ok = all(r.passed for r in results)
+    tol = tolerance(args.backend)
     if args.json:
-        print(json.dumps({**summary, "tolerance": TOL, "wall_time_s": wall, "passed": ok,
-                          "results": [dataclasses.asdict(r) for r in results]}, indent=2))
+        print(json.dumps({**summary, "backend": args.backend, "tolerance": tol, "wall_time_s": wall, "passed": ok,
+                          "results": [dataclasses.asdict(r) for r in results]}, indent=2), file=out)
     else:
-        _print_table(results, summary, wall)
+        _print_table(results, summary, wall, args.backend, tol)
     return 0 if ok else 1

@@ -358,6 +358,16 @@ def test_env_steps_with_the_line_search_cap(ft, robots):
         make_env(ft[0].template, EnvConfig(ls_iterations=0), "ft", 4)
 
 
+def test_warp_backend_without_warp_is_a_one_line_error(ft, monkeypatch):
+    """--env.physics-backend warp where warp-lang is missing: a user error naming the extra
+    (tests/test_warp.py runs the backend itself where it is installed)."""
+    from mmjax.errors import UserError
+
+    monkeypatch.setattr(physics.mjx_warp, "WARP_INSTALLED", False)
+    with pytest.raises(UserError, match=r"^physics backend 'warp' needs warp-lang: pip install 'mmjax\[warp\]'$"):
+        make_env(ft[0].template, EnvConfig(physics_backend="warp"), "ft", 4)
+
+
 def test_rollout_command_bad_arguments(tmp_path):
     from mmjax.envs.__main__ import main
 

@@ -393,12 +393,13 @@ def test_real_env_smoke_with_spread_phases_and_periodic_evaluation(tmp_path):
 
 def test_runs_saved_before_a_field_resume_with_what_they_used(tmp_path):
     """A config.json of an older version: fields added later take the values the run used (one
-    device, MuJoCo's 50 line-search iterations, JAX's matmul precision), and the values that are derived now (the env's
+    device, MuJoCo's 50 line-search iterations, JAX's matmul precision, MJX's JAX backend), and the values that are derived now (the env's
     task and number of envs, the balancing scale, the network's input widths) are read as the
     run's record, not as settings."""
     cfg = C.Config()
     old = C.to_dict(cfg)
     del old["train"]["devices"], old["env"]["ls_iterations"], old["env"]["physics_precision"]
+    del old["env"]["physics_backend"]
     old["env"].update(task="ft", num_envs=cfg.ppo.num_envs)
     old["balance"]["max_episode_length"] = 1000
     old["model"].update(token_dim=52, hfield_dim=0, num_robots=4)
@@ -407,6 +408,7 @@ def test_runs_saved_before_a_field_resume_with_what_they_used(tmp_path):
     loaded = C.load_json(path)
     assert loaded.env.ls_iterations == 50 and loaded.train.devices == 1
     assert loaded.env.physics_precision == "default" != cfg.env.physics_precision
+    assert loaded.env.physics_backend == "jax"
     assert loaded == dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, ls_iterations=50,
                                                                       physics_precision="default"),
                                          train=dataclasses.replace(cfg.train, devices=1))

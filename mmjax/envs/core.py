@@ -127,7 +127,7 @@ class Env:
         self._qmask, self._vmask = jnp.asarray(maps.qpos_mask), jnp.asarray(maps.qvel_mask)
         self._h0 = jnp.asarray([r.torso_height - 0.2 for r in template.robots], jnp.float32)
         self.stacked = physics.prepare(template, ls_iterations=config.ls_iterations,
-                                       per_env_terrain=self.spec is not None)
+                                       per_env_terrain=self.spec is not None, backend=config.physics_backend)
         self._dt = template.mj_model.opt.timestep * config.frame_skip
         self._ground_z = template.layout.ground_z
         self._escape_radius = (
@@ -198,7 +198,8 @@ class Env:
         else:
             robot_idx = jnp.asarray(robot_idx, jnp.int32).reshape(N)
         terrain = self._new_terrain(kt, N)
-        data = physics.reset(self.stacked, self._qmask, self._vmask, physics.batch_data(self.template, N), robot_idx,
+        data = physics.reset(self.stacked, self._qmask, self._vmask,
+                             physics.batch_data(self.template, N, self.config.physics_backend), robot_idx,
                              kq, self.config.reset_noise, self.config.renormalize_reset_quat,
                              self.physics_terrain(terrain))
         obs = self.observe(data, robot_idx, terrain)
@@ -227,7 +228,7 @@ class Env:
         bad = ~(jnp.isfinite(stepped.qpos).all(-1) & jnp.isfinite(stepped.qvel).all(-1))
         bad |= (jnp.abs(jnp.where(jnp.isfinite(stepped.qvel), stepped.qvel, 0.0)) > cfg.nan_velocity_limit).any(-1)
         bad |= ~jnp.isfinite(stepped.xpos).all((-1, -2))
-        data = _where(bad, state.data, stepped)
+        data = physics.select(bad, state.data, stepped)
 
         final_obs = self.observe(data, k, state.terrain)
         ground, _ = jax.vmap(self._ground_and_hfield)(data, state.terrain)
@@ -277,7 +278,7 @@ class Env:
         fresh = physics.restart(data, qpos, qvel)
         fresh = jax.tree.map(lambda x: jnp.nan_to_num(x) if jnp.issubdtype(x.dtype, jnp.floating) else x, fresh)
         fresh = physics.kinematics(self.stacked, new_k, fresh, self.physics_terrain(terrain))
-        data_next = _where(done, fresh, data)
+        data_next = physics.select(done, fresh, data)
         obs = _where(done, self.observe(data_next, new_k, terrain), final_obs)
 
         info = dict(
