@@ -3,7 +3,8 @@
 Both run the same program: a jitted ``lax.scan`` of ``--steps`` control steps (frame skip 4,
 random actions drawn on device) over N envs, so steps/s = N * steps / wall time of one call
 (median of ``--repeats`` calls after a warm-up). Compile time is the time of
-``jit(...).lower(...).compile()``.
+``jit(...).lower(...).compile()``; the first call's time is reported too (on the Warp backend it
+holds Warp's own kernel compilation, or their load from Warp's kernel cache).
 
     python experiments/bench_env.py --robots DIR --envs 4096 16384 [--variants default iter4 ...]
 
@@ -20,6 +21,10 @@ Variants (levers of the design note), each a row of the table:
     nativelsN    the baseline with N line-search iterations (the fair pair of lsN)
     bucketsG     G templates (robots split by the number of torso children, as equal as it
                  gets), each stepped by its own compiled program on its share of the envs
+    warp         the padded template on MJX's Warp backend (`mmjax.physics`, needs warp-lang),
+                 MuJoCo's solver defaults: the pair of default
+    warplsN      the same with N line-search iterations: the pair of lsN (the env's setting
+                 is ls10, so ``--variants ls10 warpls10`` compares the backends as the env runs)
 """
 
 from __future__ import annotations
@@ -92,20 +97,22 @@ def timing_lock():
 
 
 def _time(fn, data, repeats: int, aux=()):
-    """(compile s, median call s, non-finite envs) of ``fn(data, key, aux)``."""
+    """(compile s, first call s, median call s, non-finite envs) of ``fn(data, key, aux)``."""
     t0 = time.perf_counter()
     compiled = fn.lower(data, jax.random.PRNGKey(0), aux).compile()
     compile_s = time.perf_counter() - t0
     with timing_lock():
+        t0 = time.perf_counter()
         out = compiled(data, jax.random.PRNGKey(1), aux)
         jax.block_until_ready(out)
+        first_s = time.perf_counter() - t0
         times = []
         for r in range(repeats):
             t0 = time.perf_counter()
             out = compiled(out, jax.random.PRNGKey(2 + r), aux)
             jax.block_until_ready(out)
             times.append(time.perf_counter() - t0)
-    return compile_s, statistics.median(times), _nonfinite(out)
+    return compile_s, first_s, statistics.median(times), _nonfinite(out)
 
 
 def _with_solver(m: mujoco.MjModel, iterations: int | None, ls_iterations: int | None = None) -> mujoco.MjModel:
@@ -134,32 +141,33 @@ def bench_native(robot, num_envs, steps, repeats, iterations=None, ls_iterations
     return _time(_rollout(step_fn, m.nu, num_envs, steps), data, repeats, aux=mx)
 
 
-def reset_batch(template, num_envs: int):
-    """(data, robot index) of N envs freshly reset on the template, env i running robot i mod K."""
+def reset_batch(template, num_envs: int, model=None, backend: str = "jax"):
+    """(data, robot index) of N envs freshly reset on the template, env i running robot i mod K;
+    ``model``: the template's stacked model on ``backend`` (`physics.prepare`; None: the
+    template's own, JAX)."""
     idx = jnp.arange(num_envs) % template.num_robots
     maps = template.maps
-    data = physics.reset(template.model, jnp.asarray(maps.qpos_mask), jnp.asarray(maps.qvel_mask),
-                         physics.batch_data(template, num_envs), idx, jax.random.PRNGKey(0))
+    data = physics.reset(template.model if model is None else model, jnp.asarray(maps.qpos_mask),
+                         jnp.asarray(maps.qvel_mask), physics.batch_data(template, num_envs, backend), idx,
+                         jax.random.PRNGKey(0))
     return data, idx
 
 
-def bench_template(template, num_envs, steps, repeats, iterations=None, ls_iterations=None):
-    if iterations is not None or ls_iterations is not None:
-        template = _retemplate_solver(template, iterations, ls_iterations)
-    data, idx = reset_batch(template, num_envs)
+def bench_template(template, num_envs, steps, repeats, iterations=None, ls_iterations=None, backend="jax"):
+    model = _solver(physics.prepare(template, backend=backend), iterations, ls_iterations)
+    data, idx = reset_batch(template, num_envs, model, backend)
     step_fn = lambda d, u, aux: physics.step(aux[0], aux[1], d, u, FRAME_SKIP)  # noqa: E731
-    return _time(_rollout(step_fn, template.mj_model.nu, num_envs, steps), data, repeats, aux=(template.model, idx))
+    return _time(_rollout(step_fn, template.mj_model.nu, num_envs, steps), data, repeats, aux=(model, idx))
 
 
-def _retemplate_solver(template, iterations=None, ls_iterations=None):
-    # opt.iterations is static in MJX: rebuild the stacked model with the new option.
-    opt = template.model.opt
+def _solver(model, iterations=None, ls_iterations=None):
+    # opt.iterations is static in MJX: a stacked model with the new option.
+    opt = model.opt
     if iterations is not None:
         opt = opt.replace(iterations=iterations, ls_iterations=iterations)
     if ls_iterations is not None:
         opt = opt.replace(ls_iterations=ls_iterations)
-    model = template.model.replace(opt=opt)
-    return type(template)(**{**template.__dict__, "model": model})
+    return model.replace(opt=opt)
 
 
 def bench_buckets(robots, groups, num_envs, steps, repeats):
@@ -186,10 +194,10 @@ def bench_buckets(robots, groups, num_envs, steps, repeats):
         (ds, key), _ = jax.lax.scan(body, (datas, key), None, length=steps)
         return ds
 
-    compile_s, call_s, bad = _time(jax.jit(run), tuple(p[2] for p in parts), repeats,
-                                   aux=tuple((t.model, idx) for t, idx, _ in parts))
+    compile_s, first_s, call_s, bad = _time(jax.jit(run), tuple(p[2] for p in parts), repeats,
+                                            aux=tuple((t.model, idx) for t, idx, _ in parts))
     sizes = [f"{t.layout.num_slots}b/{t.mj_model.npair}p" for t in templates]
-    return compile_s, call_s, bad, sum(shares), sizes
+    return compile_s, first_s, call_s, bad, sum(shares), sizes
 
 
 def torso_child_buckets(robots, g: int):
@@ -232,38 +240,44 @@ def main():
         for v in args.variants:
             sizes = ""
             if v == "native":
-                c, t, bad = bench_native(largest, n, args.steps, args.repeats)
+                c, f, t, bad = bench_native(largest, n, args.steps, args.repeats)
             elif v.startswith("nativels"):
-                c, t, bad = bench_native(largest, n, args.steps, args.repeats, ls_iterations=int(v[8:]))
+                c, f, t, bad = bench_native(largest, n, args.steps, args.repeats, ls_iterations=int(v[8:]))
             elif v.startswith("nativeiter"):
-                c, t, bad = bench_native(largest, n, args.steps, args.repeats, int(v[10:]))
+                c, f, t, bad = bench_native(largest, n, args.steps, args.repeats, int(v[10:]))
             elif v == "default":
-                c, t, bad = bench_template(template, n, args.steps, args.repeats)
+                c, f, t, bad = bench_template(template, n, args.steps, args.repeats)
             elif v == "nocap":
-                c, t, bad = bench_template(build_template(robots, cap_self_pairs=False), n, args.steps, args.repeats)
+                c, f, t, bad = bench_template(build_template(robots, cap_self_pairs=False), n, args.steps, args.repeats)
             elif v.startswith("ls"):
-                c, t, bad = bench_template(template, n, args.steps, args.repeats, ls_iterations=int(v[2:]))
+                c, f, t, bad = bench_template(template, n, args.steps, args.repeats, ls_iterations=int(v[2:]))
             elif v.startswith("iter"):
-                c, t, bad = bench_template(template, n, args.steps, args.repeats, int(v[4:]))
+                c, f, t, bad = bench_template(template, n, args.steps, args.repeats, int(v[4:]))
+            elif v == "warp" or v.startswith("warpls"):
+                ls = int(v[6:]) if v != "warp" else None
+                c, f, t, bad = bench_template(template, n, args.steps, args.repeats, ls_iterations=ls, backend="warp")
             elif v.startswith("buckets"):
                 groups = torso_child_buckets(robots, int(v[7:]))
-                c, t, bad, n_eff, sizes = bench_buckets(robots, groups, n, args.steps, args.repeats)
+                c, f, t, bad, n_eff, sizes = bench_buckets(robots, groups, n, args.steps, args.repeats)
                 sizes = " ".join(sizes)
             else:
                 raise SystemExit(f"unknown variant {v!r}")
             sps = n * args.steps / t
             rows.append(dict(variant=v, envs=n, robots=1 if v.startswith("native") else len(robots), steps_per_s=sps,
-                             compile_s=c, call_s=t, nonfinite=bad, note=sizes, device=jax.devices()[0].device_kind))
+                             compile_s=c, first_call_s=f, call_s=t, nonfinite=bad, note=sizes,
+                             device=jax.devices()[0].device_kind))
             if args.json:  # after every row: a run cut short keeps what it measured
                 Path(args.json).write_text(json.dumps(rows, indent=2))
-            print(f"  {v:>12} N={n:>6}: {sps:12,.0f} env steps/s  compile {c:6.1f} s  call {t:6.2f} s  "
+            print(f"  {v:>12} N={n:>6}: {sps:12,.0f} env steps/s  compile {c:6.1f} s  first call {f:6.1f} s  "
+                  f"call {t:6.2f} s  "
                   f"non-finite envs {bad} {sizes}", flush=True)
-    print("\n| variant | envs | env steps/s | vs native | compile s | notes |")
-    print("| --- | --- | --- | --- | --- | --- |")
+    print("\n| variant | envs | env steps/s | vs native | compile s | first call s | notes |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
     for r in rows:
         base = next((b for b in rows if b["variant"] == "native" and b["envs"] == r["envs"]), None)
         ratio = f"{r['steps_per_s'] / base['steps_per_s']:.2f}" if base else "-"
-        print(f"| {r['variant']} | {r['envs']} | {r['steps_per_s']:,.0f} | {ratio} | {r['compile_s']:.1f} | {r['note']} |")
+        print(f"| {r['variant']} | {r['envs']} | {r['steps_per_s']:,.0f} | {ratio} | {r['compile_s']:.1f} | "
+              f"{r['first_call_s']:.1f} | {r['note']} |")
 
 
 if __name__ == "__main__":
