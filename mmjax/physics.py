@@ -8,7 +8,7 @@ data (`terrain`, (N, nrow * ncol)); it replaces the model's ``hfield_data`` in t
 This is the one physics path: the envs (`mmjax.envs`), the equivalence check against MuJoCo C
 (`mmjax.equivalence`), the terrain check and the benchmarks all step through `step`,
 `forward`, `kinematics` and `reset` here. The per-env model and the MJX call it feeds meet in
-`robot_model` and `_substeps` only, the place where another MJX backend would be selected.
+`robot_model` and `_substeps` only, the place where the MJX backend is selected.
 
 Backends (``prepare(..., backend=...)``, `batch_data` likewise; the env's
 ``EnvConfig.physics_backend``):
@@ -17,10 +17,10 @@ Backends (``prepare(..., backend=...)``, `batch_data` likewise; the env's
 * ``"warp"``: MJX's Warp backend (``impl="warp"``; needs warp-lang, float32 only). Every robot's
   template model is put into Warp; the fields that differ between robots are stacked (K, ...)
   and gathered per env as in the JAX backend, and become Warp's per-world model fields; the
-  fields all robots share are stored once. Warp keeps one contact buffer for all the envs of a
-  call (`batch_data` sizes it), which the envs of a batch share, so whole-batch data is merged
-  with `select`, not leaf by leaf. Terrain tasks are refused: Warp shares ``hfield_data`` among
-  all worlds (it is not one of its per-world model fields), so envs cannot have their own.
+  fields all robots share are stored once. Warp keeps one contact buffer that all envs of a
+  batch share (`batch_data` sizes it), so whole batches of data are merged with `select`, not
+  leaf by leaf. Terrain tasks are refused: Warp shares ``hfield_data`` among all worlds (it is
+  not one of its per-world model fields), so envs cannot have their own.
 """
 
 from __future__ import annotations

@@ -68,7 +68,8 @@ def test_env_on_warp_steps_like_env_on_jax(robots):
     np.testing.assert_array_equal(trunc_w, trunc_j)
     assert trunc_j[3].all() and not trunc_j[4:6].any()  # every env was auto-reset after step 3
     np.testing.assert_allclose(qpos_w, qpos_j, atol=1e-5, rtol=0)
-    np.testing.assert_allclose(rew_w, rew_j, atol=1e-5 / warp_env._dt, rtol=0)  # torso x over dt
+    dt = warp_env.template.mj_model.opt.timestep * cfg.frame_skip
+    np.testing.assert_allclose(rew_w, rew_j, atol=1e-5 / dt, rtol=0)  # the reward is torso x over dt
     np.testing.assert_allclose(tok_w, tok_j, atol=1e-4, rtol=1e-3)  # velocities are in the tokens too
 
 
