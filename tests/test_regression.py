@@ -25,6 +25,9 @@ HERE = Path(__file__).resolve().parent
 RECORDED = HERE / "regression"
 TIMING = ("time_s", "steps_per_s", "iteration_s")
 RTOL, ATOL = 1e-5, 1e-7
+# explained_variance is 1 - Var(ret - v) / Var(ret): float32 rounds it in units of 1's ulp (1.2e-7)
+# whatever its value, so near 0 a relative tolerance would demand more than float32 holds.
+ATOL_OF = {"explained_variance": 1e-6}
 
 RUNS = {
     # The real env: 3 bundled robots on flat terrain, a 12-step time limit so that truncation,
@@ -68,10 +71,10 @@ def _versions() -> dict:
             for name, dist in (("jax", "jax"), ("jaxlib", "jaxlib"), ("mujoco_mjx", "mujoco-mjx"))}
 
 
-def _close(a, b) -> bool:
+def _close(a, b, atol: float = ATOL) -> bool:
     if isinstance(a, float) and math.isnan(a):
         return isinstance(b, float) and math.isnan(b)
-    return abs(a - b) <= ATOL + RTOL * abs(b)
+    return abs(a - b) <= atol + RTOL * abs(b)
 
 
 @pytest.fixture(scope="module")
@@ -103,7 +106,7 @@ def test_recorded_metrics(name, runs):
     for got, want in zip(rows, recorded["rows"]):
         missing = sorted(set(want) - set(got))
         assert not missing, f"iteration {want['iteration']}: columns gone: {missing}"
-        wrong = {k: (got[k], v) for k, v in want.items() if not _close(got[k], v)}
+        wrong = {k: (got[k], v) for k, v in want.items() if not _close(got[k], v, ATOL_OF.get(k, ATOL))}
         assert not wrong, f"iteration {want['iteration']}: (now, recorded) {wrong}"
 
 
