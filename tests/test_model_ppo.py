@@ -54,6 +54,7 @@ from mmjax.ppo import (
     update_running_stats,
     value_loss,
 )
+from side_by_side import in_threads
 
 SMALL = ModelSpec(d_model=32, num_layers=2, num_heads=2, ffn_dim=64, max_limbs=6)
 
@@ -472,18 +473,37 @@ def _train_toy(cfg: Config):
     return run.env, policy, first, carry, history
 
 
+CRITIC_GAMMA = 0.9
+
+
+def _critic_config() -> Config:
+    """The critic test's run: gamma 0.9, 30 iterations, the actor frozen, no value clipping."""
+    cfg = _toy_config(gamma=CRITIC_GAMMA, num_iters=30)
+    return dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, clip_value=False),
+                               finetune=dataclasses.replace(cfg.finetune, trainable=("critic",)))
+
+
+@pytest.fixture(scope="module")
+def trained():
+    """The three toy trainings of the tests below, in threads side by side (each compiles and
+    runs its own iteration): float32, bf16 matmul operands, and the critic's run. Values:
+    (config, what `_train_toy` returns)."""
+    configs = {"float32": _toy_config("float32"), "bfloat16": _toy_config("bfloat16"), "critic": _critic_config()}
+    runs = in_threads(*((_train_toy, cfg) for cfg in configs.values()))
+    return {name: (configs[name], run) for name, run in zip(configs, runs)}
+
+
 def _fresh_obs(env, robot_idx, seed):
     """Observations of new episodes, env i on robot robot_idx[i]."""
     return env.reset(jax.random.key(seed), jnp.ones(env.num_robots) / env.num_robots, robot_idx=robot_idx).obs
 
 
 @pytest.mark.parametrize("matmul_dtype", ["float32", "bfloat16"])
-def test_ppo_learns_token_reach(matmul_dtype):
+def test_ppo_learns_token_reach(matmul_dtype, trained):
     """The trainer's iteration learns the toy task: the deterministic action error on fresh
     observations falls from the untrained ~1 to near the optimum (0: every slot at its target);
     with bf16 matmul operands (the GPU speed option) as well, to the same bar."""
-    cfg = _toy_config(matmul_dtype)
-    env, policy, first, carry, history = _train_toy(cfg)
+    cfg, (env, policy, first, carry, history) = trained[matmul_dtype]
     obs = _fresh_obs(env, jnp.arange(env.num_envs) % env.num_robots, seed=7)
 
     def action_error(c):
@@ -507,7 +527,7 @@ def test_ppo_learns_token_reach(matmul_dtype):
     np.testing.assert_allclose(history[-1]["robot_probs"], [1.6 / 3.6, 1 / 3.6, 1 / 3.6], rtol=1e-5)
 
 
-def test_critic_bootstraps_at_time_limits():
+def test_critic_bootstraps_at_time_limits(trained):
     """A time limit is not a failure: an episode cut by it would have gone on, so the value of
     its last step is that of a state the task continues from. In the toy task the observation
     does not show the step count, so the critic learns one value per robot: with gamma = 0.9
@@ -519,13 +539,10 @@ def test_critic_bootstraps_at_time_limits():
     trainer's iteration must learn the first (within 15 %). The actor is frozen (fine-tuning's
     freeze), so r is the untrained policy's and does not move; reward scaling rescales r
     alike for all robots, which the ratio does not see."""
-    gamma, steps_cut = 0.9, 8
+    gamma, steps_cut = CRITIC_GAMMA, 8
     with_bootstrap = (1 / (1 - gamma)) / np.mean([(1 - gamma ** n) / (1 - gamma) for n in range(1, FALL_STEPS[0] + 1)])
     assert steps_cut == ToyEnv(1).episode_length and FALL_STEPS == (5, 0, 0)
-    cfg = _toy_config(gamma=gamma, num_iters=30)
-    cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, clip_value=False),
-                              finetune=dataclasses.replace(cfg.finetune, trainable=("critic",)))
-    env, policy, _, carry, _ = _train_toy(cfg)
+    cfg, (env, policy, _, carry, _) = trained["critic"]
     robot_idx = jnp.arange(env.num_envs) % env.num_robots
     obs = _fresh_obs(env, robot_idx, seed=8)
     tokens = normalize(carry.obs_stats, obs.tokens, cfg.ppo.obs_clip, cfg.ppo.norm_eps)
@@ -557,8 +574,8 @@ def test_bench_model_flop_count_matches_the_hand_count():
     forward, forward_args, _, forward_step = progs["forward"]
     _, step_args, steps, one_step = progs["step"]
     assert steps == 2 and forward_step is None  # the forward program is one step
-    forward_flops = bench.flops_of(bench.compile_program(forward, forward_args)) / batch
-    step_flops = bench.flops_of(bench.compile_program(one_step, step_args)) / batch
+    compiled = in_threads((bench.compile_program, forward, forward_args), (bench.compile_program, one_step, step_args))
+    forward_flops, step_flops = (bench.flops_of(c) / batch for c in compiled)
     assert 0.98 < forward_flops / hand_forward < 1.08, (forward_flops, hand_forward)
     assert 2.5 < step_flops / forward_flops < 3.5, step_flops / forward_flops
     with pytest.raises(ValueError, match="unknown variant"):
