@@ -141,7 +141,7 @@ class Recorder:
             self.logger.log(row)
         self.last_row = row
         self.bar.update(1)
-        self.bar.set_postfix(steps_s=f"{rate:,.0f}", mean_return=f"{row['mean_return']:.1f}", refresh=False)
+        self.bar.set_postfix(steps_s=f"{rate:,.0f}", ret=_fmt(headline_return(row)), refresh=False)
 
     def checkpoint(self, done: int, carry) -> None:
         if self.logger is not None:
@@ -164,6 +164,7 @@ class Recorder:
             "compile_s": round(self.compile_s, 2),
             "session_s": round(session_s, 2),
             "steps_per_s_median": float(np.median(steady)) if steady else None,
+            "reference_mean_return": self.last_row.get("reference_mean_return"),
             "mean_return": self.last_row.get("mean_return"),
             "finished": done >= total,
         }
@@ -172,12 +173,22 @@ class Recorder:
         path = self.out_dir / "summary.json"
         write_json(path, (json.loads(path.read_text()) if path.exists() else []) + [summary])
         curve = plot_curve(self.out_dir)
-        ret = summary["mean_return"]
-        ret_text = "n/a" if ret is None or (isinstance(ret, float) and math.isnan(ret)) else f"{ret:.2f}"
         out(f"{'done' if summary['finished'] else 'stopped'}: {done}/{total} iterations, "
-            f"{done * self.batch:,} env steps; mean return {ret_text}; "
+            f"{done * self.batch:,} env steps; return {_fmt(summary['reference_mean_return'])} "
+            f"(every robot's last 10 episodes; this iteration's episodes {_fmt(summary['mean_return'])}); "
             f"{summary['steps_per_s_median'] or 0:,.0f} steps/s; this session {session_s:.1f} s; curve {curve}")
         return summary
+
+
+def headline_return(row: dict) -> float | None:
+    """The return a person compares runs by: the reference's (the mean over robots of each robot's
+    last 10 episodes), until every robot has finished an episode; this iteration's episodes before."""
+    ref = row.get("reference_mean_return")
+    return ref if ref is not None and not math.isnan(ref) else row.get("mean_return")
+
+
+def _fmt(x) -> str:
+    return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.2f}"
 
 
 def agree(stop: bool) -> bool:
