@@ -12,7 +12,7 @@
 #
 # Calling it again with the same OUT resumes every run that has not reached STOP (a device call
 # of TIME_MIN minutes each time: the runs checkpoint and stop before it ends), then draws
-# OUT/parity.png with `python -m mmjax.metrics compare`.
+# OUT/parity.png with `python -m mmjax.metrics compare`. RUNS="A D" runs a subset (default all four).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 ROBOTS=${ROBOTS:-../shared/unimals_100/train}
@@ -21,6 +21,7 @@ STOP=${STOP:-35}
 TIME_MIN=${TIME_MIN:-9}
 EVAL_EVERY=${EVAL_EVERY:-7}
 PY=${PYTHON:-python}
+RUNS=${RUNS:-A B C D}
 mkdir -p "$OUT"
 declare -A FLAGS=(
   [A]=""
@@ -28,7 +29,7 @@ declare -A FLAGS=(
   [C]="--envs 256 --ppo.rollout-steps 320"
   [D]="--env.spread-phases True"
 )
-for name in A B C D; do
+for name in $RUNS; do
   run="$OUT/$name"
   if [[ -f $run/config.json ]]; then
     args=(--resume "$run")
@@ -42,5 +43,8 @@ for name in A B C D; do
 done
 wait
 tail -n 3 "$OUT"/?.log
-$PY -m mmjax.metrics compare "$OUT"/A "$OUT"/B "$OUT"/C "$OUT"/D --labels "A default" "B physics TF32" \
-  "C 256x320" "D spread phases" --out "$OUT/parity.png" --title "learning parity, $STOP iterations"
+declare -A LABELS=([A]="A default" [B]="B physics TF32" [C]="C 256x320" [D]="D spread phases")
+dirs=() labels=()
+for name in $RUNS; do dirs+=("$OUT/$name"); labels+=("${LABELS[$name]}"); done
+$PY -m mmjax.metrics compare "${dirs[@]}" --labels "${labels[@]}" --out "$OUT/parity.png" \
+  --title "learning parity, $STOP iterations"
