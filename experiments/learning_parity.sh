@@ -30,6 +30,9 @@ declare -A FLAGS=(
   [D]="--env.spread-phases True"
 )
 for name in $RUNS; do
+  [[ -v FLAGS[$name] ]] || { echo "RUNS: unknown run '$name' (choose from A B C D)" >&2; exit 2; }
+done
+for name in $RUNS; do
   run="$OUT/$name"
   if [[ -f $run/config.json ]]; then
     args=(--resume "$run")
