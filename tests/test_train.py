@@ -14,13 +14,14 @@ import sys
 import time
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from mmjax import config as C
 from mmjax import train
-from mmjax.checkpoint import Checkpointer
+from mmjax.checkpoint import Checkpointer, restore_subtrees
 from mmjax.metrics import TIMING_COLUMNS, MetricsLogger, read_csv
 from mmjax.rollout import episode_metrics, init_episode_stats, update_episode_stats, window_means
 from side_by_side import Started, selected
@@ -431,13 +432,29 @@ def test_run_on_terrain_resumes_exactly(terrain_first_session):
     _, rows = read_csv(out / "metrics.csv")
     assert [r["iteration"] for r in rows] == list(range(1, TERRAIN_ITERATIONS + 1))
     assert sum(r["episodes"] for r in rows) >= 2 and all(np.isfinite(r["loss"]) for r in rows)  # limit at step 6
-    for step in range(2, TERRAIN_ITERATIONS + 1):
+    last = TERRAIN_ITERATIONS
+    (tmp / "uninterrupted").mkdir()
+    shutil.move(out / "checkpoints" / str(last), tmp / "uninterrupted" / str(last))
+    for step in range(2, last):
         shutil.rmtree(out / "checkpoints" / str(step))
     resumed = Started(["-m", "mmjax.train", "--resume", str(out)], tmp / "second", env, cwd=tmp).wait(timeout=1200)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert "resumed from checkpoint 1" in resumed.stdout
     _, again = read_csv(out / "metrics.csv")
     same_rows(rows, again)
+    # Not only the metrics: the whole final state, bit for bit (the MJX data's solver warm start
+    # included, which a metric rounds away), and the state the run resumed from was mid-contact.
+    parts = ["env", "train/params", "obs_stats", "reward_scaler"]
+    resumed_state, _ = restore_subtrees(out / "checkpoints", last, parts)
+    straight, _ = restore_subtrees(tmp / "uninterrupted", last, parts)
+    leaves = lambda tree: {jax.tree_util.keystr(p): np.asarray(x) for p, x in jax.tree_util.tree_leaves_with_path(tree)}  # noqa: E731
+    a, b = leaves(resumed_state), leaves(straight)
+    assert a.keys() == b.keys() and len(a) > 10
+    differ = [k for k in a if not np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f")]
+    assert not differ, differ
+    start, _ = restore_subtrees(out / "checkpoints", 1, ["env/data/qacc_warmstart", "env/data/_impl/efc_force"])
+    assert np.abs(start["env"]["data"]["qacc_warmstart"]).max() > 0
+    assert np.abs(start["env"]["data"]["_impl"]["efc_force"]).max() > 0
     sessions = json.loads((out / "summary.json").read_text())
     assert [s["iterations"] for s in sessions] == [[0, TERRAIN_ITERATIONS], [1, TERRAIN_ITERATIONS]]
     assert sessions[1]["compile_s"] < sessions[0]["compile_s"]  # loaded from the cache
