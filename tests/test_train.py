@@ -442,8 +442,8 @@ def test_run_on_terrain_resumes_exactly(terrain_first_session):
     assert "resumed from checkpoint 1" in resumed.stdout
     _, again = read_csv(out / "metrics.csv")
     same_rows(rows, again)
-    # Not only the metrics: the whole final state, bit for bit (the MJX data's solver warm start
-    # included, which a metric rounds away), and the state the run resumed from was mid-contact.
+    # Not only the metrics: the whole final state (env with its MJX data, parameters, statistics),
+    # bit for bit; and the state the run resumed from was in contact (constraint forces on).
     parts = ["env", "train/params", "obs_stats", "reward_scaler"]
     resumed_state, _ = restore_subtrees(out / "checkpoints", last, parts)
     straight, _ = restore_subtrees(tmp / "uninterrupted", last, parts)
