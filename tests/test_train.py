@@ -394,7 +394,7 @@ def test_real_env_smoke_with_spread_phases_and_periodic_evaluation(tmp_path):
     assert np.isfinite(rows[1]["reference_mean_return"])
 
 
-TERRAIN_ITERATIONS = 3
+TERRAIN_ITERATIONS, TERRAIN_RESUME = 4, 2
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -420,26 +420,28 @@ def terrain_first_session(tmp_path_factory, request):
 def test_run_on_terrain_resumes_exactly(terrain_first_session):
     """The real env with terrain (the cylinder task: MJX state with contacts and solver warm
     start, one terrain array per env, episodes mid-way and the env's PRNG key in the checkpoint):
-    a run that loses everything after its first checkpoint (its later checkpoints deleted, as
+    a run that loses everything after its second checkpoint (its later checkpoints deleted, as
     a kill before they were written would) resumes from it and computes the iterations again
-    exactly as the uninterrupted run did, metric by metric. The episodes (6 steps, 4 per
-    iteration) are cut by the checkpoint and end, with a new robot and terrain drawn, after the
-    resume. Both sessions are processes of `python -m mmjax.train` sharing a JAX compilation
+    exactly as the uninterrupted run did, metric by metric and then its whole final state bit for
+    bit. The episodes (6 steps, 4 per iteration) end before that checkpoint, so every env has a
+    terrain and robot drawn after the start (a resume that took the fresh run's terrain would
+    differ), and their second episodes are cut by it and end after the resume. Both sessions are processes of `python -m mmjax.train` sharing a JAX compilation
     cache, so the second loads the compiled iteration instead of compiling it again."""
     tmp, out, env, first = terrain_first_session
     done = first.wait(timeout=1200)
     assert done.returncode == 0, done.stderr[-3000:]
     _, rows = read_csv(out / "metrics.csv")
     assert [r["iteration"] for r in rows] == list(range(1, TERRAIN_ITERATIONS + 1))
-    assert sum(r["episodes"] for r in rows) >= 2 and all(np.isfinite(r["loss"]) for r in rows)  # limit at step 6
+    assert all(np.isfinite(r["loss"]) for r in rows)
+    assert sum(r["episodes"] for r in rows[:TERRAIN_RESUME]) >= 2  # both envs' first episodes (limit at step 6)
     last = TERRAIN_ITERATIONS
     (tmp / "uninterrupted").mkdir()
     shutil.move(out / "checkpoints" / str(last), tmp / "uninterrupted" / str(last))
-    for step in range(2, last):
+    for step in range(TERRAIN_RESUME + 1, last):
         shutil.rmtree(out / "checkpoints" / str(step))
     resumed = Started(["-m", "mmjax.train", "--resume", str(out)], tmp / "second", env, cwd=tmp).wait(timeout=1200)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
-    assert "resumed from checkpoint 1" in resumed.stdout
+    assert f"resumed from checkpoint {TERRAIN_RESUME}" in resumed.stdout
     _, again = read_csv(out / "metrics.csv")
     same_rows(rows, again)
     # Not only the metrics: the whole final state (env with its MJX data, parameters, statistics),
@@ -452,11 +454,12 @@ def test_run_on_terrain_resumes_exactly(terrain_first_session):
     assert a.keys() == b.keys() and len(a) > 10
     differ = [k for k in a if not np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f")]
     assert not differ, differ
-    start, _ = restore_subtrees(out / "checkpoints", 1, ["env/data/qacc_warmstart", "env/data/_impl/efc_force"])
+    start, _ = restore_subtrees(out / "checkpoints", TERRAIN_RESUME,
+                                ["env/data/qacc_warmstart", "env/data/_impl/efc_force"])
     assert np.abs(start["env"]["data"]["qacc_warmstart"]).max() > 0
     assert np.abs(start["env"]["data"]["_impl"]["efc_force"]).max() > 0
     sessions = json.loads((out / "summary.json").read_text())
-    assert [s["iterations"] for s in sessions] == [[0, TERRAIN_ITERATIONS], [1, TERRAIN_ITERATIONS]]
+    assert [s["iterations"] for s in sessions] == [[0, TERRAIN_ITERATIONS], [TERRAIN_RESUME, TERRAIN_ITERATIONS]]
     assert sessions[1]["compile_s"] < sessions[0]["compile_s"]  # loaded from the cache
 
 
