@@ -231,6 +231,55 @@ def test_metrics_csv_leaves_unmeasured_cells_empty_and_grows_its_header(tmp_path
     assert (rows[1]["eval_return"], rows[1]["reference_mean_return"]) == (4.0, 3.5)
 
 
+def test_checkpoint_restores_every_leaf_of_an_mjx_carry(tmp_path):
+    """Checkpointer.save then restore into a template whose every leaf differs (as a resume
+    restores into a fresh carry): each leaf comes back as saved, the MJX data's solver warm start
+    and contact buffers, the per-env terrain and a typed PRNG key included; empty leaves are
+    rebuilt from the template."""
+    from mujoco import mjx
+
+    from mmjax import physics
+    from mmjax.template import build_template
+    from unimals.robot import load_robot_dir
+
+    template = build_template(load_robot_dir(REPO / "tests" / "robots"))
+    data = physics.batch_data(template, 2)
+    rng = np.random.default_rng(0)
+
+    def filled(x, offset):
+        x = np.asarray(x)
+        if x.dtype == bool:
+            return jnp.asarray(np.full(x.shape, offset == 0))
+        if x.dtype.kind in "iu":
+            return jnp.asarray(np.full(x.shape, offset, x.dtype))
+        return jnp.asarray(rng.normal(size=x.shape).astype(x.dtype) + offset)
+
+    def carry(offset, seed):
+        return {"env": {"data": jax.tree.map(lambda x: filled(x, offset), data),
+                        "terrain": filled(np.zeros((2, 12), np.float32), offset),
+                        "hfield": jnp.zeros((2, 0), jnp.float32), "key": jax.random.key(seed)}}
+
+    saved, fresh = carry(1, 1), carry(0, 2)
+    assert isinstance(saved["env"]["data"], mjx.Data)
+    ckpt = Checkpointer(tmp_path / "checkpoints", keep=1)
+    ckpt.save(1, saved, {"iteration": 1})
+    ckpt.wait()
+    restored, meta = ckpt.restore(fresh)
+    ckpt.close()
+    assert meta["iteration"] == 1
+    flat = lambda tree: dict(jax.tree_util.tree_leaves_with_path(tree))  # noqa: E731
+    a, b, f = flat(restored), flat(saved), flat(fresh)
+    assert a.keys() == b.keys()
+    names = {jax.tree_util.keystr(k) for k in a}
+    assert any("qacc_warmstart" in n for n in names) and any("terrain" in n for n in names)
+    for k in a:
+        x, y, z = a[k], b[k], f[k]
+        if jax.dtypes.issubdtype(y.dtype, jax.dtypes.prng_key):
+            x, y, z = jax.random.key_data(x), jax.random.key_data(y), jax.random.key_data(z)
+        assert x.dtype == y.dtype and np.array_equal(x, y), jax.tree_util.keystr(k)
+        assert np.size(y) == 0 or not np.array_equal(y, z), jax.tree_util.keystr(k)  # the template differed
+
+
 def test_metrics_csv_truncation_drops_rows_after_checkpoint_and_partial_lines(tmp_path):
     log = MetricsLogger(tmp_path, tensorboard=False)
     for i in range(1, 6):
