@@ -18,12 +18,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from mujoco import mjx
 
 from mmjax import config as C
-from mmjax import train
+from mmjax import physics, train
 from mmjax.checkpoint import Checkpointer, restore_subtrees
 from mmjax.metrics import TIMING_COLUMNS, MetricsLogger, read_csv
 from mmjax.rollout import episode_metrics, init_episode_stats, update_episode_stats, window_means
+from mmjax.template import build_template
+from unimals.robot import load_robot_dir
+
 from side_by_side import Started, selected
 
 REPO = Path(__file__).resolve().parents[1]
@@ -236,12 +240,6 @@ def test_checkpoint_restores_every_leaf_of_an_mjx_carry(tmp_path):
     restores into a fresh carry): each leaf comes back as saved, the MJX data's solver warm start
     and contact buffers, the per-env terrain and a typed PRNG key included; empty leaves are
     rebuilt from the template."""
-    from mujoco import mjx
-
-    from mmjax import physics
-    from mmjax.template import build_template
-    from unimals.robot import load_robot_dir
-
     template = build_template(load_robot_dir(REPO / "tests" / "robots"))
     data = physics.batch_data(template, 2)
     rng = np.random.default_rng(0)
