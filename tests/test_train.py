@@ -57,6 +57,13 @@ def tiny_args(out: Path, iterations: int) -> list[str]:
     ]
 
 
+def leaves_by_path(tree) -> dict:
+    """A pytree's leaves as numpy arrays keyed by their path (typed PRNG keys as their raw data)."""
+    def plain(x):
+        return np.asarray(jax.random.key_data(x) if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key) else x)
+    return {jax.tree_util.keystr(p): plain(x) for p, x in jax.tree_util.tree_leaves_with_path(tree)}
+
+
 def reproducible(rows):
     return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
 
@@ -265,17 +272,13 @@ def test_checkpoint_restores_every_leaf_of_an_mjx_carry(tmp_path):
     restored, meta = ckpt.restore(fresh)
     ckpt.close()
     assert meta["iteration"] == 1
-    flat = lambda tree: dict(jax.tree_util.tree_leaves_with_path(tree))  # noqa: E731
-    a, b, f = flat(restored), flat(saved), flat(fresh)
+    assert jax.dtypes.issubdtype(restored["env"]["key"].dtype, jax.dtypes.prng_key)
+    a, b, f = leaves_by_path(restored), leaves_by_path(saved), leaves_by_path(fresh)
     assert a.keys() == b.keys()
-    names = {jax.tree_util.keystr(k) for k in a}
-    assert any("qacc_warmstart" in n for n in names) and any("terrain" in n for n in names)
+    assert any("qacc_warmstart" in n for n in a) and any("terrain" in n for n in a)
     for k in a:
-        x, y, z = a[k], b[k], f[k]
-        if jax.dtypes.issubdtype(y.dtype, jax.dtypes.prng_key):
-            x, y, z = jax.random.key_data(x), jax.random.key_data(y), jax.random.key_data(z)
-        assert x.dtype == y.dtype and np.array_equal(x, y), jax.tree_util.keystr(k)
-        assert np.size(y) == 0 or not np.array_equal(y, z), jax.tree_util.keystr(k)  # the template differed
+        assert a[k].dtype == b[k].dtype and np.array_equal(a[k], b[k]), k
+        assert np.size(b[k]) == 0 or not np.array_equal(b[k], f[k]), k  # the template differed
 
 
 def test_metrics_csv_truncation_drops_rows_after_checkpoint_and_partial_lines(tmp_path):
@@ -470,10 +473,12 @@ def test_run_on_terrain_resumes_exactly(terrain_first_session):
     a run that loses everything after its second checkpoint (its later checkpoints deleted, as
     a kill before they were written would) resumes from it and computes the iterations again
     exactly as the uninterrupted run did, metric by metric and then its whole final state bit for
-    bit. The episodes (6 steps, 4 per iteration) end before that checkpoint, so every env has a
-    terrain and robot drawn after the start (a resume that took the fresh run's terrain would
-    differ), and their second episodes are cut by it and end after the resume. Both sessions are processes of `python -m mmjax.train` sharing a JAX compilation
-    cache, so the second loads the compiled iteration instead of compiling it again."""
+    bit. The episodes (6 steps, 4 per iteration) end before that checkpoint, with a new robot and
+    terrain drawn, and their second episodes are cut by it and end after the resume. (A restore
+    that takes the warm start or the terrain from the fresh carry still resumes identically here:
+    `test_checkpoint_restores_every_leaf_of_an_mjx_carry` checks every leaf.) Both sessions are
+    processes of `python -m mmjax.train` sharing a JAX compilation cache, so the second loads the
+    compiled iteration instead of compiling it again."""
     tmp, out, env, first = terrain_first_session
     done = first.wait(timeout=1200)
     assert done.returncode == 0, done.stderr[-3000:]
@@ -496,8 +501,7 @@ def test_run_on_terrain_resumes_exactly(terrain_first_session):
     parts = ["env", "train/params", "obs_stats", "reward_scaler"]
     resumed_state, _ = restore_subtrees(out / "checkpoints", last, parts)
     straight, _ = restore_subtrees(tmp / "uninterrupted", last, parts)
-    leaves = lambda tree: {jax.tree_util.keystr(p): np.asarray(x) for p, x in jax.tree_util.tree_leaves_with_path(tree)}  # noqa: E731
-    a, b = leaves(resumed_state), leaves(straight)
+    a, b = leaves_by_path(resumed_state), leaves_by_path(straight)
     assert a.keys() == b.keys() and len(a) > 10
     differ = [k for k in a if not np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f")]
     assert not differ, differ
