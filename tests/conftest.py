@@ -16,7 +16,9 @@ import pytest
 
 
 def pytest_xdist_auto_num_workers(config):
-    return max(1, min(4, len(os.sched_getaffinity(0))))
+    # the cores this process may use (Linux); macOS has no affinity call, only the core count
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return min(4, cores)
 
 
 @pytest.fixture(autouse=True, scope="module")
