@@ -259,9 +259,11 @@ def test_contact_forces_match_plain_mujoco_c(two_robots):
 @pytest.mark.timeout(1200)
 def test_mixed_batch_switches_robots_at_reset(two_robots, two_robot_template):
     """Envs of different robots step in one vmap; a reset with new robot indices switches
-    robots (a gather, no recompile), and every env matches native MuJoCo for its robot."""
+    robots (a gather, no recompile), and every env matches native MuJoCo for its robot. Reset
+    and step are jitted, as the env runs them (eager MJX compiles op by op: minutes)."""
     t = two_robot_template
     maps = t.maps
+    reset, step = jax.jit(physics.reset), jax.jit(physics.step, static_argnums=4)
     with jax.enable_x64(True):
         stacked = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64) if jnp.issubdtype(x.dtype, jnp.floating) else x,
                                t.model)
@@ -271,7 +273,7 @@ def test_mixed_batch_switches_robots_at_reset(two_robots, two_robot_template):
         rng = np.random.default_rng(0)
         for round_, idx in enumerate(([0, 1, 1, 0], [1, 0, 0, 1])):
             idx = jnp.asarray(idx)
-            data = physics.reset(stacked, qmask, vmask, data0, idx, jax.random.PRNGKey(round_))
+            data = reset(stacked, qmask, vmask, data0, idx, jax.random.PRNGKey(round_))
             qpos = np.asarray(data.qpos)
             for n, k in enumerate(np.asarray(idx)):
                 assert qpos[n, 2] == pytest.approx(1.0 + two_robots[k].torso_height, abs=0.006)
@@ -279,7 +281,7 @@ def test_mixed_batch_switches_robots_at_reset(two_robots, two_robot_template):
             ctrl_actions = jnp.asarray(rng.uniform(-1, 1, (4, 24)))
             ctrl = physics.actions_to_ctrl(jnp.asarray(maps.actuator_action)[idx], jnp.asarray(maps.actuator_mask)[idx],
                                            ctrl_actions)
-            stepped = physics.step(stacked, idx, data, ctrl, 4)
+            stepped = step(stacked, idx, data, ctrl, 4)
             for n, k in enumerate(np.asarray(idx)):
                 native = natives[k]
                 d = mujoco.MjData(native)
