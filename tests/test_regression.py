@@ -30,10 +30,12 @@ RTOL, ATOL = 1e-5, 1e-7
 ATOL_OF = {"explained_variance": 1e-6}
 
 RUNS = {
-    # The real env: 3 bundled robots on flat terrain, a 12-step time limit so that truncation,
-    # its bootstrap and the auto-reset all run, balancing from iteration 3 (smoke: warm-up 2).
+    # The real env: the two hand robots on flat terrain (a small template, quicker to compile
+    # than bundled robots'; the path is the repository's, where the runs start), a 12-step time
+    # limit so that truncation, its bootstrap and the auto-reset all run, balancing from
+    # iteration 3 (smoke: warm-up 2).
     "smoke_ft": (
-        "--preset", "smoke", "--task", "ft", "--num-robots", "3", "--envs", "4", "--ppo.rollout-steps", "16",
+        "--preset", "smoke", "--task", "ft", "--robots", "tests/robots", "--envs", "4", "--ppo.rollout-steps", "16",
         "--total-steps", str(4 * 16 * 3), "--ppo.minibatch-size", "32", "--env.episode-length", "12",
         "--seed", "7",
     ),
@@ -84,7 +86,8 @@ def runs(tmp_path_factory, request):
     out = tmp_path_factory.mktemp("regression")
     names = {item.callspec.params["name"] for item in request.session.items
              if item.originalname == "test_recorded_metrics"}
-    started = {name: Started(["-m", "mmjax.train", *_args(name, out)], out / f"{name}.log") for name in sorted(names)}
+    started = {name: Started(["-m", "mmjax.train", *_args(name, out)], out / f"{name}.log", cwd=HERE.parent)
+               for name in sorted(names)}
     yield out, started
     for s in started.values():
         s.stop()
@@ -111,9 +114,11 @@ def test_recorded_metrics(name, runs):
 
 
 if __name__ == "__main__":  # re-record
+    import os
     import tempfile
 
     sys.path.insert(0, str(HERE.parent))
+    os.chdir(HERE.parent)  # the runs' relative paths are the repository's
     RECORDED.mkdir(exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         for name, args in RUNS.items():

@@ -425,7 +425,7 @@ def test_real_env_smoke_with_spread_phases_and_periodic_evaluation(tmp_path):
     not counted as episodes, every other timeout is; the periodic evaluation runs on its own env
     without spread phases, so its episodes are the full 6 steps at every evaluation."""
     out = tmp_path / "real"
-    args = ["--preset", "smoke", "--num-robots", "2", "--envs", "4", "--ppo.rollout-steps", "16",
+    args = ["--preset", "smoke", "--robots", str(REPO / "tests" / "robots"), "--envs", "4", "--ppo.rollout-steps", "16",
             "--total-steps", str(4 * 16 * 2), "--ppo.minibatch-size", "32", "--out", str(out),
             "--progress", "False", "--env.episode-length", "6", "--env.fall-ratio", "-1",
             "--env.spread-phases", "True", "--eval-every", "1"]
