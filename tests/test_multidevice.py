@@ -276,6 +276,9 @@ def processes(tmp_path_factory, request):
     """The check scripts of the selected tests, started at once on 4 virtual CPU devices: each
     compiles one program at a time, so side by side they take both cores of the CI machine."""
     env = dict(os.environ, **FOUR_DEVICES)
+    # A 4-device CPU program loaded from a persistent compilation cache crashed its process
+    # (jaxlib 0.9.2, signal 11): these compile their own.
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
     toy = tmp_path_factory.mktemp("multidevice")
     procs = {"toy": Started(["-c", CHECKS, str(toy)], toy, env)}
     if selected(request, "test_four_device_mjx_run_equals_one_device_run_of_the_same_batch"):
