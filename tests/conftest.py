@@ -30,9 +30,9 @@ def pytest_configure(config):
     ``python -m mmjax.train`` and its resumed sessions, the notebooks' kernels) inherit it, so a
     program that several of them compile, such as a run and its resume, is compiled once. A
     loaded program is the compiled one, byte for byte. Set before JAX starts in any of them; a
-    cache the user chose is kept. (Processes on several virtual CPU devices do without it:
-    test_multidevice.)"""
-    if hasattr(config, "workerinput") or os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+    cache the user chose, or the one an xdist worker inherits, is kept. (Processes on several
+    virtual CPU devices do without it: test_multidevice.)"""
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
         return
     config._mmjax_jax_cache = tempfile.mkdtemp(prefix="mmjax-tests-jax-cache-")
     os.environ["JAX_COMPILATION_CACHE_DIR"] = config._mmjax_jax_cache

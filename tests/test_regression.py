@@ -14,7 +14,9 @@ from __future__ import annotations
 import importlib.metadata
 import json
 import math
+import os
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -114,9 +116,6 @@ def test_recorded_metrics(name, runs):
 
 
 if __name__ == "__main__":  # re-record
-    import os
-    import tempfile
-
     sys.path.insert(0, str(HERE.parent))
     os.chdir(HERE.parent)  # the runs' relative paths are the repository's
     RECORDED.mkdir(exist_ok=True)
