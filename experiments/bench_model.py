@@ -1,7 +1,7 @@
 """The model side of an iteration alone: is the Transformer's PPO step bound by its matmuls?
 
     python experiments/bench_model.py [--batch 5120] [--rollout-batch 2048] [--steps 16] \
-        [--variants highest default bf16 nodrop]
+        [--variants highest default bf16 bf16act nodrop]
 
 Times, on random tokens of the default config's shapes (12 tokens of 52 features, some padded),
 (a) ``forward``: actor + critic on a rollout batch, the policy call of one env step, and
@@ -10,7 +10,8 @@ plain SGD so XLA cannot drop it) on a PPO minibatch, `--steps` of them in one `l
 launch cost is spread. Variants: ``highest`` f32 matmuls at full precision
 (`jax.default_matmul_precision("highest")`), ``default`` JAX's default precision (on NVIDIA
 Ampere and later float32 matmuls may run as TF32 on tensor cores), ``bf16``
-(`ModelConfig.matmul_dtype = "bfloat16"`, float32 accumulation), ``nodrop`` default precision
+(`ModelConfig.matmul_dtype = "bfloat16"`, float32 accumulation), ``bf16act`` bf16 operands and
+bf16 activations off the residual stream (`ModelConfig.activation_dtype`), ``nodrop`` default precision
 without the embedding dropout (what its per-sample masks cost). FLOPs are XLA's
 `cost_analysis()` of each compiled program; the rate is FLOPs / median seconds.
 
@@ -38,12 +39,14 @@ from mmjax import config as C  # noqa: E402
 from mmjax.model import ActorCritic, ModelSpec, apply_model, init_params  # noqa: E402
 from profile_iteration import median_call_s  # noqa: E402
 
-VARIANTS = ("highest", "default", "bf16", "nodrop")
+VARIANTS = ("highest", "default", "bf16", "bf16act", "nodrop")
 
 
 def model_config(variant: str, base: ModelSpec) -> ModelSpec:
     if variant == "bf16":
         return dataclasses.replace(base, matmul_dtype="bfloat16")
+    if variant == "bf16act":
+        return dataclasses.replace(base, matmul_dtype="bfloat16", activation_dtype="bfloat16")
     if variant == "nodrop":
         return dataclasses.replace(base, embed_dropout=0.0)
     if variant in ("highest", "default"):

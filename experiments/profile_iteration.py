@@ -44,12 +44,20 @@ from mmjax.train import for_task  # noqa: E402
 from bench_env import timing_lock  # noqa: E402
 
 
+def _dtypes(dtype: str) -> dict:
+    """The model's dtype fields of a `--dtypes` name: float32, bfloat16 (matmul operands) or
+    bfloat16act (operands and the encoder blocks' activations, `ModelConfig.activation_dtype`)."""
+    if dtype == "bfloat16act":
+        return {"matmul_dtype": "bfloat16", "activation_dtype": "bfloat16"}
+    return {"matmul_dtype": dtype}
+
+
 def _config(robots: str, task: str, n: int, t: int, dtype: str, precision: str = "highest") -> C.Config:
     cfg = for_task(C.default(), task)
     cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, physics_precision=precision))
     cfg = dataclasses.replace(
         cfg,
-        model=dataclasses.replace(cfg.model, matmul_dtype=dtype),
+        model=dataclasses.replace(cfg.model, **_dtypes(dtype)),
         # the reference's 5120-sample minibatches (16 per 81 920-sample iteration); tiny test
         # shapes get 2 per epoch
         ppo=dataclasses.replace(cfg.ppo, num_envs=n, rollout_steps=t, minibatch_size=min(5120, n * t // 2)),
@@ -93,8 +101,8 @@ def _env_for(robots: str, task: str, n: int, t: int, dtype: str, precision: str 
         if (task, n, t) not in _ENVS:
             _ENVS[(task, n, t)] = build_run(_config(robots, task, n, t, dtype, precision))
     run = _ENVS[(task, n, t)]
-    cfg = dataclasses.replace(run.cfg, model=dataclasses.replace(run.cfg.model, matmul_dtype=dtype))
-    return run.env, cfg, dataclasses.replace(run.model, matmul_dtype=dtype)
+    cfg = dataclasses.replace(run.cfg, model=dataclasses.replace(run.cfg.model, **_dtypes(dtype)))
+    return run.env, cfg, dataclasses.replace(run.model, **_dtypes(dtype))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -149,7 +157,7 @@ def main():
     p.add_argument("--robots", required=True)
     p.add_argument("--shapes", nargs="*", default=["2048x40"],
                    help="NxT: envs x rollout steps of the flat-terrain pieces (none: only --tasks)")
-    p.add_argument("--dtypes", nargs="+", default=["float32", "bfloat16"])
+    p.add_argument("--dtypes", nargs="+", default=["float32", "bfloat16"], choices=["float32", "bfloat16", "bfloat16act"])
     p.add_argument("--pieces", nargs="+", default=["env", "rollout", "update", "iteration"])
     p.add_argument("--tasks", nargs="*", default=[], help="env-only figure of each task at --task-envs")
     p.add_argument("--task-envs", type=int, default=2048,

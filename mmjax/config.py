@@ -71,6 +71,11 @@ class ModelConfig:
     matmul_dtype: Literal["float32", "bfloat16"] = "float32"
     """Operand dtype of the encoder's matmuls (accumulation, parameters and everything else stay
     float32). bfloat16 is a speed option for GPUs; the original computes in float32."""
+    activation_dtype: Literal["float32", "bfloat16"] = "float32"
+    """Dtype of what each encoder block computes off its residual stream: layer-norm outputs,
+    attention projections, the FFN's hidden layer, and their gradients (the residual stream,
+    softmax, heads and parameters stay float32). bfloat16 halves the bytes of the update's
+    largest tensors and implies bfloat16 matmul operands; the original computes in float32."""
 
     # ---- Baselines and ablations of the paper, all trained by the same PPO loop. The table of
     # paper names -> flags is `VARIANTS` below; docs in `mmjax/model.py`.

@@ -85,12 +85,14 @@ def uniform_init(bound: float):
 class TorchLinear(nn.Module):
     """`torch.nn.Linear`: y = x W + b with PyTorch's default init, weight and bias
     U(+-1/sqrt(fan_in)); `kernel_init` / `bias_init` override either (e.g. zeros).
-    The product runs in `matmul_dtype` with float32 accumulation and output."""
+    The product runs in `matmul_dtype` with float32 accumulation; the output is `out_dtype`
+    (a bfloat16 output implies bfloat16 operands). Parameters are float32 either way."""
 
     features: int
     kernel_init: nn.initializers.Initializer | None = None
     bias_init: nn.initializers.Initializer | None = None
     matmul_dtype: str = "float32"
+    out_dtype: str = "float32"
 
     @nn.compact
     def __call__(self, x):
@@ -98,9 +100,10 @@ class TorchLinear(nn.Module):
         default = uniform_init(1.0 / math.sqrt(fan_in))
         kernel = self.param("kernel", self.kernel_init or default, (fan_in, self.features))
         bias = self.param("bias", self.bias_init or default, (self.features,))
-        dt = jnp.dtype(self.matmul_dtype)
-        y = jnp.matmul(x.astype(dt), kernel.astype(dt), preferred_element_type=jnp.float32)
-        return y + bias
+        out = jnp.dtype(self.out_dtype)
+        dt = jnp.bfloat16 if out == jnp.bfloat16 else jnp.dtype(self.matmul_dtype)
+        y = jnp.matmul(x.astype(dt), kernel.astype(dt), preferred_element_type=out)
+        return y + bias.astype(out)
 
 
 class SampleDropout(nn.Module):
@@ -123,11 +126,13 @@ class SampleDropout(nn.Module):
 
 class SelfAttention(nn.Module):
     """`torch.nn.MultiheadAttention` self-attention with a key-padding mask (True = ignore key).
-    Padded queries are still computed; they are masked downstream."""
+    Padded queries are still computed; they are masked downstream. The projections write
+    `activation_dtype`; the scores and their softmax are float32 (small: L x L per head)."""
 
     num_heads: int
     dropout_rate: float
     matmul_dtype: str = "float32"
+    activation_dtype: str = "float32"
 
     @nn.compact
     def __call__(self, x, key_padding_mask, dropout_keys):
@@ -139,40 +144,45 @@ class SelfAttention(nn.Module):
             kernel_init=nn.initializers.xavier_uniform(),
             bias_init=nn.initializers.zeros,
             matmul_dtype=self.matmul_dtype,
+            out_dtype=self.activation_dtype,
             name="in_proj",
         )(x)
         q, k, v = jnp.split(qkv.reshape(batch, length, 3, self.num_heads, head_dim), 3, axis=2)
         q, k, v = q[:, :, 0], k[:, :, 0], v[:, :, 0]  # (B, L, H, hd)
-        logits = jnp.einsum("bqhd,bkhd->bhqk", q, k) / math.sqrt(head_dim)
+        logits = jnp.einsum("bqhd,bkhd->bhqk", q, k, preferred_element_type=jnp.float32) / math.sqrt(head_dim)
         big_negative = jnp.finfo(logits.dtype).min
         logits = jnp.where(key_padding_mask[:, None, None, :], big_negative, logits)
         weights = jax.nn.softmax(logits, axis=-1)
         self.sow("intermediates", "attention_weights", weights)
         weights = SampleDropout(self.dropout_rate, name="attn_dropout")(weights, dropout_keys)
-        out = jnp.einsum("bhqk,bkhd->bqhd", weights, v).reshape(batch, length, d_model)
+        out = jnp.einsum("bhqk,bkhd->bqhd", weights.astype(v.dtype), v).reshape(batch, length, d_model)
         return TorchLinear(
-            d_model, bias_init=nn.initializers.zeros, matmul_dtype=self.matmul_dtype, name="out_proj"
+            d_model, bias_init=nn.initializers.zeros, matmul_dtype=self.matmul_dtype,
+            out_dtype=self.activation_dtype, name="out_proj",
         )(out)
 
 
 class EncoderBlock(nn.Module):
-    """Pre-LayerNorm `TransformerEncoderLayer` with ReLU FFN; dropouts as PyTorch places them."""
+    """Pre-LayerNorm `TransformerEncoderLayer` with ReLU FFN; dropouts as PyTorch places them.
+    The residual stream `h` stays float32; what branches off it (layer-norm outputs, attention,
+    the FFN's hidden layer) is `cfg.activation_dtype`, added back in float32."""
 
     cfg: ModelSpec
 
     @nn.compact
     def __call__(self, h, key_padding_mask, dropout_keys):
         cfg = self.cfg
+        act = cfg.activation_dtype
         drop = lambda x, name: SampleDropout(cfg.encoder_dropout, name=name)(x, dropout_keys)
-        y = nn.LayerNorm(epsilon=cfg.layer_norm_eps, name="norm1")(h)
-        y = SelfAttention(cfg.num_heads, cfg.encoder_dropout, cfg.matmul_dtype, name="self_attn")(
+        linear = lambda features, name: TorchLinear(features, matmul_dtype=cfg.matmul_dtype, out_dtype=act, name=name)
+        y = nn.LayerNorm(epsilon=cfg.layer_norm_eps, dtype=act, name="norm1")(h)
+        y = SelfAttention(cfg.num_heads, cfg.encoder_dropout, cfg.matmul_dtype, act, name="self_attn")(
             y, key_padding_mask, dropout_keys
         )
-        h = h + drop(y, "dropout1")
-        y = nn.LayerNorm(epsilon=cfg.layer_norm_eps, name="norm2")(h)
-        y = TorchLinear(cfg.ffn_dim, matmul_dtype=cfg.matmul_dtype, name="linear1")(y)
-        y = TorchLinear(cfg.d_model, matmul_dtype=cfg.matmul_dtype, name="linear2")(drop(nn.relu(y), "dropout"))
-        return h + drop(y, "dropout2")
+        h = h + drop(y, "dropout1").astype(h.dtype)
+        y = nn.LayerNorm(epsilon=cfg.layer_norm_eps, dtype=act, name="norm2")(h)
+        y = linear(cfg.d_model, "linear2")(drop(nn.relu(linear(cfg.ffn_dim, "linear1")(y)), "dropout"))
+        return h + drop(y, "dropout2").astype(h.dtype)
 
 
 def sinusoidal_positions(length: int, d_model: int) -> jnp.ndarray:

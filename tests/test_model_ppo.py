@@ -299,6 +299,50 @@ def test_bfloat16_matmuls_close_to_float32():
         assert BF16_UNIT_ROUNDOFF / 32 < err < BF16_UNIT_ROUNDOFF, (name, err / BF16_UNIT_ROUNDOFF)
 
 
+def test_bfloat16_activations_halve_the_blocks_tensors_and_stay_close():
+    """`activation_dtype = "bfloat16"`: every tensor of the FFN's width (the update's largest)
+    is bfloat16 in the gradient program, forward and backward, where the float32 network and
+    the bf16-operand one keep float32 copies of them; the parameters and their gradients, the
+    actions and the values stay float32; and the outputs move by what bf16 rounding does (RMS
+    error below one unit roundoff u relative to the RMS output: measured 0.18 u on the mean
+    actions, 0.32 u on the values here; 0.16 u and 0.20 u on the default network)."""
+    cfg = dataclasses.replace(SMALL, num_layers=2)
+    tokens, mask, _ = _tokens_and_masks(cfg, jax.random.key(1), real_tokens=tuple(range(2, 7)) * 12)
+    batch = tokens.shape[0]
+    params = init_params(ActorCritic(cfg), jax.random.key(0))
+    keys = jax.random.split(jax.random.key(3), batch)
+    configs = {
+        "float32": cfg,
+        "bf16 operands": dataclasses.replace(cfg, matmul_dtype="bfloat16"),
+        "bf16 activations": dataclasses.replace(cfg, activation_dtype="bfloat16"),
+    }
+    wide = lambda dt: f"{dt}[{batch},{cfg.max_limbs},{cfg.ffn_dim}]"  # noqa: E731
+    outputs = {}
+    for name, c in configs.items():
+        model = ActorCritic(c)
+
+        def loss(p):
+            mean, _, value = apply_model(model, p, tokens, mask, None, keys)
+            return jnp.sum(mean) + jnp.sum(value)
+
+        jaxpr = str(jax.make_jaxpr(jax.grad(loss))(params))
+        if name == "bf16 activations":
+            assert jaxpr.count(wide("f32")) == 0 and jaxpr.count(wide("bf16")) > 0, name
+        else:
+            assert jaxpr.count(wide("f32")) > 0, name
+        grads = jax.grad(loss)(params)
+        assert all(g.dtype == jnp.float32 for g in jax.tree.leaves(grads)), name
+        outputs[name] = apply_model(model, params, tokens, mask, None, keys)
+    f32, bf16 = outputs["float32"], outputs["bf16 activations"]
+    assert bf16[0].dtype == jnp.float32 and bf16[2].dtype == jnp.float32
+    real_slots = np.repeat(~np.asarray(mask), 2, axis=1)
+    rms = lambda x: float(np.sqrt(np.mean(np.square(x))))  # noqa: E731
+    for name, a, b in (("mean action", bf16[0][real_slots], f32[0][real_slots]), ("value", bf16[2], f32[2])):
+        a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+        err = rms(a - b) / rms(b)
+        assert BF16_UNIT_ROUNDOFF / 32 < err < BF16_UNIT_ROUNDOFF, (name, err / BF16_UNIT_ROUNDOFF)
+
+
 def _init_rule(name: str, fan_in: int | None, cfg) -> tuple[str, float]:
     """(distribution, bound / std / value) of a parameter by the reference's initialisation
     table: U(+-b), N(0, std) or a constant. `fan_in`: the input width of the parameter's layer."""
