@@ -325,14 +325,15 @@ def test_bfloat16_activations_halve_the_blocks_tensors_and_stay_close():
             mean, _, value = apply_model(model, p, tokens, mask, None, keys)
             return jnp.sum(mean) + jnp.sum(value)
 
-        jaxpr = str(jax.make_jaxpr(jax.grad(loss))(params))
+        closed = jax.make_jaxpr(jax.grad(loss))(params)
+        jaxpr = str(closed)
         if name == "bf16 activations":
             assert jaxpr.count(wide("f32")) == 0 and jaxpr.count(wide("bf16")) > 0, name
         else:
             assert jaxpr.count(wide("f32")) > 0, name
-        grads = jax.grad(loss)(params)
-        assert all(g.dtype == jnp.float32 for g in jax.tree.leaves(grads)), name
-        outputs[name] = apply_model(model, params, tokens, mask, None, keys)
+        assert all(g.dtype == jnp.float32 for g in closed.out_avals), name  # the parameters' gradients
+        if name != "bf16 operands":
+            outputs[name] = apply_model(model, params, tokens, mask, None, keys)
     f32, bf16 = outputs["float32"], outputs["bf16 activations"]
     assert bf16[0].dtype == jnp.float32 and bf16[2].dtype == jnp.float32
     real_slots = np.repeat(~np.asarray(mask), 2, axis=1)
