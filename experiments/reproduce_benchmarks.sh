@@ -6,6 +6,7 @@
 #
 # Sections (each writes OUT/SECTION.log, and JSON/CSV/PNG where its script makes them):
 #   template     padding statistics of the template                      (CPU, seconds)
+#   groups       the template's size if the robots were split into 2/4/6 groups (CPU, seconds)
 #   equivalence  template vs native MuJoCo on every robot                (CPU, ~5 min per 100 robots)
 #   terrain      MJX vs MuJoCo C contacts on generated terrain, per task (CPU, minutes)
 #   solver       what C's solver / line search need, the template check with the env's line-search
@@ -13,7 +14,8 @@
 #   env          padded 100-robot batch vs native MJX on the largest robot, 4k-64k envs
 #   scaling      env steps/s vs number of envs (1k-64k) and vs K robots (10, 100, 1000 generated)
 #   model        the model side alone: forward and gradient step at full f32 precision, JAX's
-#                default precision, bf16, no dropout, with XLA's FLOPs and the achieved rate
+#                default precision, bf16 operands, bf16 activations, no dropout, with XLA's
+#                FLOPs and the achieved rate
 #   profile      where an iteration's time goes (rollout / update / iteration, float32 vs
 #                bfloat16, PROFILE_SHAPES) and env-only steps/s of every task, one process each
 #   train        the default training run on the robots, TIME_MIN minutes
@@ -73,6 +75,7 @@ run() {  # run NAME CMD...: echo the command, tee its output to OUT/NAME.log
 for section in "${sections[@]}"; do
   case $section in
     template) run template $PY -m mmjax.template info "$ROBOTS" ;;
+    groups) run groups $PY experiments/template_groups.py --robots "$ROBOTS" --groups 1 2 4 6 ;;
     equivalence) run equivalence $PY -m mmjax.template check "$ROBOTS" --no-float32 --rollout-steps 0 ;;
     terrain)
       for task in vt obstacles cylinders escape; do
@@ -105,7 +108,7 @@ for section in "${sections[@]}"; do
       # 17 programs (2 shapes x 2 dtypes x 4 pieces + tasks) did not finish compiling in one
       # 9-minute call on an H100: the training shape only, float32 against bfloat16
       run profile $PY experiments/profile_iteration.py --robots "$ROBOTS" --shapes ${PROFILE_SHAPES:-2048x40} \
-        --dtypes float32 bfloat16 --pieces rollout update iteration --repeats 2 --threads 8 \
+        --dtypes float32 bfloat16 bfloat16act --pieces rollout update iteration --repeats 2 --threads 8 \
         --json "$OUT/profile.json"
       # one task per process: compiled side by side, VT's and obstacles' env programs did not
       # finish compiling in 200 s on an H100 while escape's and cylinders' took 105 s

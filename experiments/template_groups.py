@@ -62,6 +62,9 @@ def main(argv=None) -> int:
     p.add_argument("--groups", type=int, nargs="+", default=[1, 2, 3, 4, 6])
     args = p.parse_args(argv)
     robots = load_robot_dir(args.robots)
+    too_many = [g for g in args.groups if not 1 <= g <= len(robots)]
+    if too_many:
+        p.error(f"--groups {too_many}: each G must be between 1 and the {len(robots)} robots")
     full = layout_size(robots)
     own = np.mean([sum(len(limb.joints) for limb in r.limbs) for r in robots])
     print(f"{len(robots)} robots, own hinge dofs mean {own:.1f}; one template: {full}")
