@@ -37,16 +37,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from mmjax import config as C  # noqa: E402
 from mmjax.model import ActorCritic, ModelSpec, apply_model, init_params  # noqa: E402
-from profile_iteration import median_call_s  # noqa: E402
+from profile_iteration import _dtypes, median_call_s  # noqa: E402
 
 VARIANTS = ("highest", "default", "bf16", "bf16act", "nodrop")
 
 
 def model_config(variant: str, base: ModelSpec) -> ModelSpec:
-    if variant == "bf16":
-        return dataclasses.replace(base, matmul_dtype="bfloat16")
-    if variant == "bf16act":
-        return dataclasses.replace(base, matmul_dtype="bfloat16", activation_dtype="bfloat16")
+    if variant in ("bf16", "bf16act"):  # profile_iteration's --dtypes bfloat16 / bfloat16act
+        return dataclasses.replace(base, **_dtypes("bfloat16" if variant == "bf16" else "bfloat16act"))
     if variant == "nodrop":
         return dataclasses.replace(base, embed_dropout=0.0)
     if variant in ("highest", "default"):

@@ -29,14 +29,12 @@ from mmjax.template import make_layout  # noqa: E402
 from unimals.robot import load_robot_dir  # noqa: E402
 
 
-def layout_size(robots) -> dict:
-    layout = make_layout(robots)
+def layout_size(layout) -> dict:
     return dict(slots=layout.num_slots, dofs=sum(len(x) for x in layout.letters),
                 self_pairs=len(layout.self_pairs), pair_cap=layout.max_geom_pairs)
 
 
-def greedy_groups(robots, num_groups: int) -> list[list[int]]:
-    full = make_layout(robots)
+def greedy_groups(robots, full, num_groups: int) -> list[list[int]]:
     hinges = [{(s, j.axis_letter) for s, limb in zip(full.tree.slot_of[k], r.limbs) for j in limb.joints}
               for k, r in enumerate(robots)]
     cap = -(-len(robots) // num_groups)
@@ -65,17 +63,19 @@ def main(argv=None) -> int:
     too_many = [g for g in args.groups if not 1 <= g <= len(robots)]
     if too_many:
         p.error(f"--groups {too_many}: each G must be between 1 and the {len(robots)} robots")
-    full = layout_size(robots)
+    full_layout = make_layout(robots)
+    full = layout_size(full_layout)
     own = np.mean([sum(len(limb.joints) for limb in r.limbs) for r in robots])
     print(f"{len(robots)} robots, own hinge dofs mean {own:.1f}; one template: {full}")
     print("| G | partition | robots per group | template dofs per group | self pairs per group | "
           "mean dofs (robot-weighted) / one template's |")
     print("| --- | --- | --- | --- | --- | --- |")
     for G in args.groups:
-        for name, fn in (("greedy", greedy_groups), ("by dofs", dof_groups)):
-            groups = fn(robots, G)
+        partitions = (("greedy", lambda: greedy_groups(robots, full_layout, G)), ("by dofs", lambda: dof_groups(robots, G)))
+        for name, partition in partitions:
+            groups = partition()
             name = "one template" if G == 1 else name
-            sizes = [layout_size([robots[k] for k in g]) for g in groups]
+            sizes = [layout_size(make_layout([robots[k] for k in g])) for g in groups]
             mean = sum(len(g) * s["dofs"] for g, s in zip(groups, sizes)) / len(robots)
             print(f"| {G} | {name} | {' / '.join(str(len(g)) for g in groups)} | "
                   f"{' / '.join(str(s['dofs']) for s in sizes)} | {' / '.join(str(s['self_pairs']) for s in sizes)} | "

@@ -277,6 +277,18 @@ def test_padded_tokens_change_no_real_output(task):
 BF16_UNIT_ROUNDOFF = 2.0**-8  # bfloat16 keeps 8 significant bits: rounding error <= 2^-8 relative
 
 
+def _assert_within_bf16_rounding(bf16, f32, mask):
+    """The mean actions (real slots) and values of a bf16 network's `apply_model` output against
+    the float32 one's: RMS error relative to the RMS output in (u / 32, u), u = one bf16 unit
+    roundoff (below u: rounding only; above u / 32: the bf16 path is really taken)."""
+    real_slots = np.repeat(~np.asarray(mask), 2, axis=1)
+    rms = lambda x: float(np.sqrt(np.mean(np.square(x))))  # noqa: E731
+    for name, a, b in (("mean action", bf16[0][real_slots], f32[0][real_slots]), ("value", bf16[2], f32[2])):
+        a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+        err = rms(a - b) / rms(b)
+        assert BF16_UNIT_ROUNDOFF / 32 < err < BF16_UNIT_ROUNDOFF, (name, err / BF16_UNIT_ROUNDOFF)
+
+
 def test_bfloat16_matmuls_close_to_float32():
     """bf16 matmul operands (float32 accumulation and everything else float32) change the
     network's outputs by what rounding the operands to bf16's 8-bit significand does: the RMS
@@ -291,12 +303,7 @@ def test_bfloat16_matmuls_close_to_float32():
     f32 = apply_model(ActorCritic(cfg), params, tokens, mask)
     bf16 = apply_model(ActorCritic(dataclasses.replace(cfg, matmul_dtype="bfloat16")), params, tokens, mask)
     assert bf16[0].dtype == jnp.float32 and bf16[2].dtype == jnp.float32
-    real_slots = np.repeat(~np.asarray(mask), 2, axis=1)
-    rms = lambda x: float(np.sqrt(np.mean(np.square(x))))  # noqa: E731
-    for name, a, b in (("mean action", bf16[0][real_slots], f32[0][real_slots]), ("value", bf16[2], f32[2])):
-        a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-        err = rms(a - b) / rms(b)
-        assert BF16_UNIT_ROUNDOFF / 32 < err < BF16_UNIT_ROUNDOFF, (name, err / BF16_UNIT_ROUNDOFF)
+    _assert_within_bf16_rounding(bf16, f32, mask)
 
 
 def test_bfloat16_activations_halve_the_blocks_tensors_and_stay_close():
@@ -336,12 +343,7 @@ def test_bfloat16_activations_halve_the_blocks_tensors_and_stay_close():
             outputs[name] = apply_model(model, params, tokens, mask, None, keys)
     f32, bf16 = outputs["float32"], outputs["bf16 activations"]
     assert bf16[0].dtype == jnp.float32 and bf16[2].dtype == jnp.float32
-    real_slots = np.repeat(~np.asarray(mask), 2, axis=1)
-    rms = lambda x: float(np.sqrt(np.mean(np.square(x))))  # noqa: E731
-    for name, a, b in (("mean action", bf16[0][real_slots], f32[0][real_slots]), ("value", bf16[2], f32[2])):
-        a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-        err = rms(a - b) / rms(b)
-        assert BF16_UNIT_ROUNDOFF / 32 < err < BF16_UNIT_ROUNDOFF, (name, err / BF16_UNIT_ROUNDOFF)
+    _assert_within_bf16_rounding(bf16, f32, mask)
 
 
 def _init_rule(name: str, fan_in: int | None, cfg) -> tuple[str, float]:
