@@ -6,12 +6,22 @@ has converged, where MuJoCo C stops each as soon as it is done. This counts what
 physics substep, on random-action episodes of every robot (``mjData.solver_niter`` and the
 largest ``mjData.solver[i].neval`` of the step), to choose ``EnvConfig.ls_iterations``.
 
+With ``--mjx-envs N`` it counts the other half too, on the env's own physics: N envs of the
+padded template (env i runs robot i mod K, float32, the env's line-search cap) stepped by
+`mmjax.physics.step` under vmap from a reset, random actions. Each env's solver iterations per
+substep are read out of MJX's solver loop while it is traced (its loop state, through a debug
+callback; nothing of the physics changes), grouped by substep; the batch's loop runs as many
+iterations as its slowest env, so the table compares that with what the envs need on average.
+
     python experiments/solver_stats.py --robots ../shared/unimals_100/train --episodes 2 --steps 300
+    python experiments/solver_stats.py --robots ../shared/unimals_100/train --mjx-envs 256 --steps 100
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
+import contextlib
 import sys
 from pathlib import Path
 
@@ -42,6 +52,81 @@ def robot_counts(robot, episodes: int, steps: int, rng) -> tuple[np.ndarray, np.
     return np.asarray(niter), np.asarray(neval)
 
 
+@contextlib.contextmanager
+def counting_mjx_solver(record):
+    """While tracing inside this context, every MJX constraint solve calls
+    ``record(time, solver_niter)`` at run time (per env under vmap). MJX's solve keeps its
+    iteration count in its while loop's state only, so the loop's result is caught as it leaves
+    `jax.lax.while_loop` and reported by the solve that ran it."""
+    import jax
+    from mujoco.mjx._src import solver
+
+    orig_solve, orig_while, caught = solver.solve, jax.lax.while_loop, []
+
+    def while_loop(cond, body, init):
+        out = orig_while(cond, body, init)
+        if isinstance(init, solver.Context):
+            caught.append(out.solver_niter)
+        return out
+
+    def solve(m, d):
+        out = orig_solve(m, d)
+        jax.debug.callback(record, d.time, caught.pop() if caught else 1)
+        return out
+
+    solver.solve, jax.lax.while_loop = solve, while_loop
+    try:
+        yield
+    finally:
+        solver.solve, jax.lax.while_loop = orig_solve, orig_while
+
+
+def mjx_batch_counts(robots, num_envs: int, steps: int, seed: int) -> tuple[np.ndarray, int]:
+    """(substeps, num_envs) solver iterations of each env at each substep on the padded template."""
+    import jax
+
+    from mmjax import physics
+    from mmjax.config import EnvConfig
+    from mmjax.template import build_template
+
+    template = build_template(robots)
+    model = physics.prepare(template, ls_iterations=EnvConfig().ls_iterations)
+    idx = jax.numpy.arange(num_envs) % template.num_robots
+    maps = template.maps
+    data = physics.reset(model, jax.numpy.asarray(maps.qpos_mask), jax.numpy.asarray(maps.qvel_mask),
+                         physics.batch_data(template, num_envs), idx, jax.random.key(seed))
+    by_time = collections.defaultdict(list)
+    record = lambda t, n: by_time[round(float(t), 9)].append(int(n))  # noqa: E731
+
+    def rollout(data, key):
+        def body(d, k):
+            ctrl = jax.random.uniform(k, (num_envs, template.mj_model.nu), minval=-1.0, maxval=1.0)
+            return physics.step(model, idx, d, ctrl, FRAME_SKIP), None
+
+        return jax.lax.scan(body, data, jax.random.split(key, steps))[0]
+
+    with counting_mjx_solver(record), physics.matmul_precision("highest"):
+        jax.block_until_ready(jax.jit(rollout)(data, jax.random.key(seed + 1)))
+    counts = [by_time[t] for t in sorted(by_time)]
+    if any(len(c) != num_envs for c in counts):
+        raise RuntimeError(f"expected {num_envs} solves per substep, got {sorted({len(c) for c in counts})}")
+    return np.asarray(counts), template.summary()["template_dofs"]
+
+
+def print_mjx_table(counts: np.ndarray) -> None:
+    """Per substep: what the envs need and what the batch's loop runs, for sub-batches too."""
+    substeps, n = counts.shape
+    print("| envs per batch | per-env iterations: mean / p99 / max | the batch's loop: mean / max "
+          "| loop iterations per needed one |")
+    print("| --- | --- | --- | --- |")
+    sizes = sorted({s for s in (1, 16, 64, 256, 1024, n) if s <= n})
+    for size in sizes:
+        groups = counts[:, : n // size * size].reshape(substeps, n // size, size)
+        loop = groups.max(axis=-1)
+        print(f"| {size} | {counts.mean():.2f} / {np.percentile(counts, 99):.0f} / {counts.max()} | "
+              f"{loop.mean():.2f} / {loop.max()} | {loop.mean() / counts.mean():.2f} |")
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--robots", required=True, help="folder with xml/NAME.xml")
@@ -49,10 +134,21 @@ def main(argv=None) -> int:
     p.add_argument("--episodes", type=int, default=2)
     p.add_argument("--steps", type=int, default=300, help="control steps per episode (4 substeps each)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--mjx-envs", type=int, default=0,
+                   help="count MJX's batched solver loop on the padded template with this many envs instead")
     args = p.parse_args(argv)
-    if args.episodes < 1 or args.steps < 1:
-        raise SystemExit("--episodes and --steps must be positive")
+    if args.episodes < 1 or args.steps < 1 or args.mjx_envs < 0:
+        raise SystemExit("--episodes and --steps must be positive, --mjx-envs not negative")
     robots = load_robot_dir(args.robots, limit=args.limit)
+    if args.mjx_envs:
+        import jax
+
+        counts, dofs = mjx_batch_counts(robots, args.mjx_envs, args.steps, args.seed)
+        print(f"{len(robots)} robots from {args.robots} in one {dofs}-dof template, {args.mjx_envs} envs x "
+              f"{args.steps} control steps ({counts.shape[0]} substeps) from a reset, MJX on "
+              f"{jax.default_backend()}, jax {jax.__version__}")
+        print_mjx_table(counts)
+        return 0
     rng = np.random.default_rng(args.seed)
     niter, neval = zip(*(robot_counts(r, args.episodes, args.steps, rng) for r in robots))
     niter, neval = np.concatenate(niter), np.concatenate(neval)
