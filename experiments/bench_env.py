@@ -17,6 +17,9 @@ Variants (levers of the design note), each a row of the table:
     lsN          the padded template with MuJoCo's solver iterations but N line-search
                  iterations (under vmap MJX's line search runs all of its iterations every solver
                  iteration, where MuJoCo C stops when done: see BENCHMARKS.md)
+    solverN      the padded template with N solver iterations and the env's line-search cap
+                 (10): the pair of ls10 (under vmap the solver loop runs until the batch's
+                 slowest env has converged; ``solver_stats.py --mjx-envs`` counts how far that is)
     nativeiterN  the baseline with the same solver setting
     nativelsN    the baseline with N line-search iterations (the fair pair of lsN)
     bucketsG     G templates (robots split by the number of torso children, as equal as it
@@ -246,6 +249,8 @@ def main():
                 c, f, t, bad = bench_template(build_template(robots, cap_self_pairs=False), n, args.steps, args.repeats)
             elif v.startswith("ls"):
                 c, f, t, bad = bench_template(template, n, args.steps, args.repeats, ls_iterations=int(v[2:]))
+            elif v.startswith("solver"):
+                c, f, t, bad = bench_template(template, n, args.steps, args.repeats, int(v[6:]), ls_iterations=10)
             elif v.startswith("iter"):
                 c, f, t, bad = bench_template(template, n, args.steps, args.repeats, int(v[4:]))
             elif v == "warp" or v.startswith("warpls"):
