@@ -85,7 +85,10 @@ for section in "${sections[@]}"; do
       run solver_stats $PY experiments/solver_stats.py --robots "$ROBOTS"
       run solver_check $PY -m mmjax.template check "$ROBOTS" --no-float32 --rollout-steps 0 --ls-iterations 10
       run solver_env $PY experiments/bench_env.py --robots "$ROBOTS" --envs 16384 --steps 10 --repeats 2 \
-        --variants default ls10 --json "$OUT/solver_env.json" ;;
+        --variants default ls10 --json "$OUT/solver_env.json"
+      run solver_batch $PY experiments/solver_stats.py --robots "$ROBOTS" --mjx-envs 2048 --steps 60
+      run solver_cap $PY experiments/bench_env.py --robots "$ROBOTS" --envs 64 2048 --steps 20 --repeats 3 \
+        --variants ls10 solver4 solver2 solver1 --json "$OUT/solver_cap.json" ;;
     env)
       run env $PY experiments/bench_env.py --robots "$ROBOTS" --envs 4096 16384 65536 --steps 20 \
         --variants native default --json "$OUT/env.json" ;;
