@@ -144,15 +144,15 @@ def bench_native(robot, num_envs, steps, repeats, iterations=None, ls_iterations
     return _time(_rollout(step_fn, m.nu, num_envs, steps), data, repeats, aux=mx)
 
 
-def reset_batch(template, num_envs: int, model=None, backend: str = "jax"):
+def reset_batch(template, num_envs: int, model=None, backend: str = "jax", seed: int = 0):
     """(data, robot index) of N envs freshly reset on the template, env i running robot i mod K;
     ``model``: the template's stacked model on ``backend`` (`physics.prepare`; None: the
-    template's own, JAX)."""
+    template's own, JAX); ``seed``: the reset noise's."""
     idx = jnp.arange(num_envs) % template.num_robots
     maps = template.maps
     data = physics.reset(template.model if model is None else model, jnp.asarray(maps.qpos_mask),
                          jnp.asarray(maps.qvel_mask), physics.batch_data(template, num_envs, backend), idx,
-                         jax.random.PRNGKey(0))
+                         jax.random.PRNGKey(seed))
     return data, idx
 
 

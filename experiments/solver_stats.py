@@ -29,6 +29,7 @@ import mujoco
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 from unimals.robot import load_robot_dir, native_mjcf  # noqa: E402
 
 FRAME_SKIP = 4
@@ -71,6 +72,7 @@ def counting_mjx_solver(record):
 
     def solve(m, d):
         out = orig_solve(m, d)
+        # with opt.iterations == 1 MJX runs the loop's body once, without a while loop
         jax.debug.callback(record, d.time, caught.pop() if caught else 1)
         return out
 
@@ -84,6 +86,7 @@ def counting_mjx_solver(record):
 def mjx_batch_counts(robots, num_envs: int, steps: int, seed: int) -> tuple[np.ndarray, int]:
     """(substeps, num_envs) solver iterations of each env at each substep on the padded template."""
     import jax
+    from bench_env import reset_batch
 
     from mmjax import physics
     from mmjax.config import EnvConfig
@@ -91,10 +94,7 @@ def mjx_batch_counts(robots, num_envs: int, steps: int, seed: int) -> tuple[np.n
 
     template = build_template(robots)
     model = physics.prepare(template, ls_iterations=EnvConfig().ls_iterations)
-    idx = jax.numpy.arange(num_envs) % template.num_robots
-    maps = template.maps
-    data = physics.reset(model, jax.numpy.asarray(maps.qpos_mask), jax.numpy.asarray(maps.qvel_mask),
-                         physics.batch_data(template, num_envs), idx, jax.random.key(seed))
+    data, idx = reset_batch(template, num_envs, model, seed=seed)
     by_time = collections.defaultdict(list)
     record = lambda t, n: by_time[round(float(t), 9)].append(int(n))  # noqa: E731
 

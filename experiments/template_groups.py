@@ -71,9 +71,7 @@ def main(argv=None) -> int:
           "mean dofs (robot-weighted) / one template's |")
     print("| --- | --- | --- | --- | --- | --- |")
     for G in args.groups:
-        partitions = (("greedy", lambda: greedy_groups(robots, full_layout, G)), ("by dofs", lambda: dof_groups(robots, G)))
-        for name, partition in partitions:
-            groups = partition()
+        for name, groups in (("greedy", greedy_groups(robots, full_layout, G)), ("by dofs", dof_groups(robots, G))):
             name = "one template" if G == 1 else name
             sizes = [layout_size(make_layout([robots[k] for k in g])) for g in groups]
             mean = sum(len(g) * s["dofs"] for g, s in zip(groups, sizes)) / len(robots)
