@@ -7,6 +7,8 @@ its last checkpoint, and TensorBoard is told to purge them too, so a resumed run
 one uninterrupted run.
 
     python -m mmjax.metrics plot OUT      # (re)draws OUT/curve.png from OUT/metrics.csv
+    python -m mmjax.metrics compare A B --labels a b --out ab.png   # curves, and ab.md: a table
+                                                                   # of the runs at equal env steps
 """
 
 from __future__ import annotations
@@ -288,13 +290,48 @@ def plot_comparison(runs: Sequence[str | Path], path: str | Path, labels: Sequen
     return Path(path)
 
 
+def comparison_table(runs: Sequence[str | Path], labels: Sequence[str] | None = None) -> str:
+    """A Markdown table of several runs at equal env steps: the largest ``env_steps`` every run
+    has reached, each run read at its last row up to it. Columns: the reference's training figure
+    at that row, the latest periodic evaluation up to it (and its env steps), NaN resets per
+    iteration (``info_nan_reset``, mean over the rows up to it) and the median of ``steps_per_s``
+    over those rows. A column a run does not have reads ``n/a``; a figure not yet defined at that
+    row (the reference's before every robot has an episode) reads ``-``."""
+    labels = list(labels) if labels else [Path(r).name for r in runs]
+    if len(labels) != len(runs):
+        raise ValueError(f"{len(runs)} runs but {len(labels)} labels")
+    tables = [read_csv(Path(r) / "metrics.csv") for r in runs]
+    empty = [str(r) for r, (_, rows) in zip(runs, tables) if not rows]
+    if empty:
+        raise ValueError(f"no iterations in {', '.join(empty)}")
+    at = min(max(row["env_steps"] for row in rows) for _, rows in tables)
+    fmt = lambda v, spec="{:.1f}": "-" if not math.isfinite(v) else spec.format(v)  # noqa: E731
+    lines = [f"At {int(at):,} env steps (the furthest all runs reached):", "",
+             "| run | iteration | reference_mean_return | eval_return (at env steps) | NaN resets per iteration "
+             "| env steps/s (median) |", "| --- | --- | --- | --- | --- | --- |"]
+    for label, (header, rows) in zip(labels, tables):
+        upto = [row for row in rows if row["env_steps"] <= at]
+        last = upto[-1]
+        ref = fmt(last.get("reference_mean_return", math.nan)) if "reference_mean_return" in header else "n/a"
+        evals = [row for row in upto if math.isfinite(row.get("eval_return", math.nan))]
+        ev = (f"{evals[-1]['eval_return']:.1f} ({int(evals[-1]['env_steps']):,})" if evals
+              else ("-" if "eval_return" in header else "n/a"))
+        nan = fmt(float(np.mean([row["info_nan_reset"] for row in upto])), "{:.2f}") \
+            if "info_nan_reset" in header else "n/a"
+        speed = fmt(float(np.nanmedian([row.get("steps_per_s", math.nan) for row in upto])), "{:,.0f}") \
+            if "steps_per_s" in header else "n/a"
+        lines.append(f"| {label} | {int(last['iteration'])} | {ref} | {ev} | {nan} | {speed} |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     p = argparse.ArgumentParser(prog="python -m mmjax.metrics", description="Plots of training runs.")
     sub = p.add_subparsers(dest="command", required=True)
     one = sub.add_parser("plot", help="redraw OUT_DIR/curve.png")
     one.add_argument("out_dir")
-    many = sub.add_parser("compare", help="mean return of several runs against env steps and time")
+    many = sub.add_parser("compare", help="mean return of several runs against env steps and time, and a table "
+                          "of them at equal env steps (printed and written beside the PNG as .md)")
     many.add_argument("runs", nargs="+", help="training output folders")
     many.add_argument("--out", required=True, help="PNG to write")
     many.add_argument("--labels", nargs="+", default=None)
@@ -313,11 +350,16 @@ def main(argv: list[str] | None = None) -> int:
         print(plot_curve(args.out_dir))
         return 0
     try:
+        table = comparison_table(args.runs, args.labels)
         print(plot_comparison(args.runs, args.out, args.labels, args.title, args.metrics,
                               tuple(args.endpoint) if args.endpoint else None))
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    md = Path(args.out).with_suffix(".md")
+    md.write_text(table + "\n")
+    print(md)
+    print(table)
     return 0
 
 

@@ -225,6 +225,36 @@ def test_reference_mean_return_by_hand():
     np.testing.assert_allclose(float(m["mean_return"]), float(m["reference_mean_return"]))
 
 
+def test_comparison_table_reads_every_run_at_equal_env_steps(tmp_path):
+    """`compare`'s table: every run read at the furthest env steps all reached (run a went on to
+    iteration 4, b stopped at 3), the latest evaluation up to there (a's evaluation at iteration 4
+    is past it), NaN resets averaged over those iterations; a figure not yet defined reads '-' and
+    a column a run lacks 'n/a'; and the table is written beside the PNG."""
+    nan = float("nan")
+    runs = {"a": [(1, nan, 5.0, 0, 1000.0), (2, 3.0, nan, 2, 2000.0), (3, 4.0, nan, 1, 3000.0), (4, 9.0, 99.0, 0, 10.0)],
+            "b": [(1, nan, nan, 3, 500.0), (2, nan, 7.0, 0, 700.0), (3, nan, nan, 0, 600.0)]}
+    for name, rows in runs.items():
+        (tmp_path / name).mkdir()
+        logger = MetricsLogger(tmp_path / name, tensorboard=False)
+        for it, ref, ev, bad, speed in rows:
+            logger.log({"iteration": it, "env_steps": 100 * it, "reference_mean_return": ref, "eval_return": ev,
+                        "info_nan_reset": bad, "steps_per_s": speed})
+        logger.close()
+    old = tmp_path / "old"  # a run written before the columns existed
+    old.mkdir()
+    (old / "metrics.csv").write_text("iteration,env_steps,mean_return\n1,100,1.0\n2,200,2.0\n3,300,3.0\n")
+    from mmjax.metrics import comparison_table, main as metrics_main
+
+    lines = comparison_table([tmp_path / "a", tmp_path / "b", old], ["A", "B", "O"]).splitlines()
+    assert lines[0].startswith("At 300 env steps")
+    assert lines[-3:] == ["| A | 3 | 4.0 | 5.0 (100) | 1.00 | 2,000 |",
+                          "| B | 3 | - | 7.0 (200) | 1.00 | 600 |",
+                          "| O | 3 | n/a | n/a | n/a | n/a |"]
+    png = tmp_path / "ab.png"
+    assert metrics_main(["compare", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(png)]) == 0
+    assert (tmp_path / "ab.md").read_text().splitlines()[-1] == "| b | 3 | - | 7.0 (200) | 1.00 | 600 |"
+
+
 def test_metrics_csv_leaves_unmeasured_cells_empty_and_grows_its_header(tmp_path):
     """NaN (not measured) is written as an empty cell and read back as NaN; a resumed run whose
     rows carry new columns extends the old file's header, the old rows empty there."""
