@@ -13,6 +13,7 @@ import json
 import math
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import jax
@@ -44,16 +45,20 @@ def train(run: Run, out_dir: Path, *, resume: bool = False, stop_after: int = 0,
         rec.close()
         out(f"nothing to do: {start} of {total} iterations already done")
         return {"iterations": [start, start], "finished": start >= total}
-    t0 = time.time()
-    step = progs.compile(carry)
-    rec.compile_s = time.time() - t0
-    out(f"compiled one training iteration in {rec.compile_s:.1f} s")
     evaluate, every = periodic_eval(run), cfg.train.eval_every
-    if evaluate is not None:
-        t0 = time.time()
-        evaluate = jax.jit(evaluate).lower(carry.train.params, carry.obs_stats).compile()
-        out(f"compiled the periodic evaluation (every {every} iterations, {cfg.train.eval_trials} episode(s) "
-            f"per robot) in {time.time() - t0:.1f} s")
+    t0 = time.time()
+    # The periodic evaluation compiles in a thread beside the iteration: XLA releases the GIL
+    # while it compiles, so the two compiles share the host's cores instead of queueing.
+    with ThreadPoolExecutor(1) as pool:
+        eval_job = None if evaluate is None else pool.submit(
+            _timed, lambda: jax.jit(evaluate).lower(carry.train.params, carry.obs_stats).compile())
+        step = progs.compile(carry)
+        rec.compile_s = time.time() - t0
+        out(f"compiled one training iteration in {rec.compile_s:.1f} s")
+        if eval_job is not None:
+            evaluate, eval_s = eval_job.result()
+            out(f"compiled the periodic evaluation (every {every} iterations, {cfg.train.eval_trials} episode(s) "
+                f"per robot) in {eval_s:.1f} s, beside it; both ready {time.time() - t0:.1f} s after the start")
     rec.start_session(start, total, resume)
 
     pending, done = None, start  # pending: (iteration, metrics) not yet written
@@ -77,6 +82,11 @@ def train(run: Run, out_dir: Path, *, resume: bool = False, stop_after: int = 0,
     finally:
         rec.close()
     return rec.finish(start, done, total, out)
+
+
+def _timed(make):
+    t0 = time.time()
+    return make(), time.time() - t0
 
 
 class Recorder:
