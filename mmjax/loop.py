@@ -12,9 +12,10 @@ from __future__ import annotations
 import json
 import math
 import sys
+import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Any, Callable
 
 import jax
 import numpy as np
@@ -49,16 +50,15 @@ def train(run: Run, out_dir: Path, *, resume: bool = False, stop_after: int = 0,
     t0 = time.time()
     # The periodic evaluation compiles in a thread beside the iteration: XLA releases the GIL
     # while it compiles, so the two compiles share the host's cores instead of queueing.
-    with ThreadPoolExecutor(1) as pool:
-        eval_job = None if evaluate is None else pool.submit(
-            _timed, lambda: jax.jit(evaluate).lower(carry.train.params, carry.obs_stats).compile())
-        step = progs.compile(carry)
-        rec.compile_s = time.time() - t0
-        out(f"compiled one training iteration in {rec.compile_s:.1f} s")
-        if eval_job is not None:
-            evaluate, eval_s = eval_job.result()
-            out(f"compiled the periodic evaluation (every {every} iterations, {cfg.train.eval_trials} episode(s) "
-                f"per robot) in {eval_s:.1f} s, beside it; both ready {time.time() - t0:.1f} s after the start")
+    eval_job = None if evaluate is None else _in_background(
+        lambda: jax.jit(evaluate).lower(carry.train.params, carry.obs_stats).compile())
+    step = progs.compile(carry)
+    rec.compile_s = time.time() - t0
+    out(f"compiled one training iteration in {rec.compile_s:.1f} s")
+    if eval_job is not None:
+        evaluate, eval_s = eval_job()
+        out(f"compiled the periodic evaluation (every {every} iterations, {cfg.train.eval_trials} episode(s) "
+            f"per robot) in {eval_s:.1f} s, beside it; both ready {time.time() - t0:.1f} s after the start")
     rec.start_session(start, total, resume)
 
     pending, done = None, start  # pending: (iteration, metrics) not yet written
@@ -84,9 +84,30 @@ def train(run: Run, out_dir: Path, *, resume: bool = False, stop_after: int = 0,
     return rec.finish(start, done, total, out)
 
 
-def _timed(make):
-    t0 = time.time()
-    return make(), time.time() - t0
+def _in_background(make: Callable[[], Any]) -> Callable[[], tuple[Any, float]]:
+    """Starts ``make()`` in a daemon thread (an interrupted run exits without waiting for it) and
+    returns the function that waits for it: () -> (its result, its seconds); its error is raised
+    there."""
+    box: dict = {}
+
+    def work():
+        t0 = time.time()
+        try:
+            box["result"] = make()
+        except BaseException as e:  # noqa: BLE001 (raised again in the waiting thread)
+            box["error"] = e
+        box["seconds"] = time.time() - t0
+
+    thread = threading.Thread(target=work, daemon=True)
+    thread.start()
+
+    def wait():
+        thread.join()
+        if "error" in box:
+            raise box["error"]
+        return box["result"], box["seconds"]
+
+    return wait
 
 
 class Recorder:
