@@ -255,6 +255,19 @@ def test_comparison_table_reads_every_run_at_equal_env_steps(tmp_path):
     assert (tmp_path / "ab.md").read_text().splitlines()[-1] == "| b | 3 | - | 7.0 (200) | 1.00 | 600 |"
 
 
+def test_background_compile_returns_its_result_and_raises_its_error():
+    """The loop's helper for the evaluation's compile: the result and its seconds, or the error
+    raised in the waiting thread; the thread does not hold up the interpreter's exit."""
+    from mmjax.loop import _in_background
+
+    wait = _in_background(lambda: (time.sleep(0.2), "compiled")[1])
+    result, seconds = wait()
+    assert result == "compiled" and seconds >= 0.2
+    wait = _in_background(lambda: 1 / 0)
+    with pytest.raises(ZeroDivisionError):
+        wait()
+
+
 def test_metrics_csv_leaves_unmeasured_cells_empty_and_grows_its_header(tmp_path):
     """NaN (not measured) is written as an empty cell and read back as NaN; a resumed run whose
     rows carry new columns extends the old file's header, the old rows empty there."""
