@@ -257,7 +257,7 @@ def test_comparison_table_reads_every_run_at_equal_env_steps(tmp_path):
 
 def test_background_compile_returns_its_result_and_raises_its_error():
     """The loop's helper for the evaluation's compile: the result and its seconds, or the error
-    raised in the waiting thread; the thread does not hold up the interpreter's exit."""
+    raised in the waiting thread."""
     from mmjax.loop import _in_background
 
     wait = _in_background(lambda: (time.sleep(0.2), "compiled")[1])
