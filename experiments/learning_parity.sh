@@ -12,7 +12,8 @@
 #
 # Calling it again with the same OUT resumes every run that has not reached STOP (a device call
 # of TIME_MIN minutes each time: the runs checkpoint and stop before it ends), then draws
-# OUT/parity.png and its table at equal env steps, OUT/parity.md, with `python -m mmjax.metrics compare`. RUNS="A D" runs a subset (default all four).
+# OUT/parity.png and writes its table at equal env steps, OUT/parity.md, with
+# `python -m mmjax.metrics compare`. RUNS="A D" runs a subset (default all four).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 ROBOTS=${ROBOTS:-../shared/unimals_100/train}
