@@ -27,6 +27,8 @@
 #   physics      MJX's forward stages timed one by one at the training batch (2048 envs)
 #   parity       the learning-parity runs A/B/C/D (experiments/learning_parity.sh; call again
 #                to resume them)
+#   checkpoint   the default run's carry in memory, part by part, and its Orbax checkpoint on disk
+#                after 20 env steps: what a resume on another machine moves (CPU, minutes)
 #   brax         Brax's own PPO (experiments/brax_ppo.py, needs the [brax] extra) beside mmjax's
 #                MetaMorph and MLP at an equal budget of BRAX_BUDGET env steps, and their figure
 # "all" = env scaling model profile train baselines zeroshot (the accelerator sections).
@@ -89,6 +91,8 @@ for section in "${sections[@]}"; do
       run solver_batch $PY experiments/solver_stats.py --robots "$ROBOTS" --mjx-envs 2048 --steps 60
       run solver_cap $PY experiments/bench_env.py --robots "$ROBOTS" --envs 64 2048 --steps 20 --repeats 3 \
         --variants ls10 solver4 solver2 solver1 --json "$OUT/solver_cap.json" ;;
+    checkpoint)
+      run checkpoint $PY experiments/checkpoint_size.py --robots "$ROBOTS" --steps 20 ;;
     env)
       run env $PY experiments/bench_env.py --robots "$ROBOTS" --envs 4096 16384 65536 --steps 20 \
         --variants native default --json "$OUT/env.json" ;;
