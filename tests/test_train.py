@@ -268,6 +268,22 @@ def test_background_compile_returns_its_result_and_raises_its_error():
         wait()
 
 
+def test_checkpoint_size_parts_sum_the_leaves_by_subtree():
+    """experiments/checkpoint_size.py's breakdown: bytes per subtree two levels deep, per leaf
+    below the expanded one, typed PRNG keys as their raw uint32 words; the parts add up."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("checkpoint_size", REPO / "experiments" / "checkpoint_size.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    tree = {"env": {"data": {"qpos": jnp.zeros((4, 3)), "_impl": {"efc_J": jnp.zeros((4, 5, 3)), "M": jnp.zeros(6)}},
+                    "obs": jnp.zeros(2, jnp.int8)},
+            "train": {"params": {"w": jnp.zeros((2, 2)), "b": jnp.zeros(2)}}, "key": jax.random.key(0)}
+    parts = script.parts(tree)
+    assert parts == {"env/data": 48, "env/data/_impl/efc_J": 240, "env/data/_impl/M": 24, "env/obs": 2,
+                     "train/params": 24, "key": 8}
+
+
 def test_metrics_csv_leaves_unmeasured_cells_empty_and_grows_its_header(tmp_path):
     """NaN (not measured) is written as an empty cell and read back as NaN; a resumed run whose
     rows carry new columns extends the old file's header, the old rows empty there."""
