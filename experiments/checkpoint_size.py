@@ -23,27 +23,22 @@ import jax.numpy as jnp
 import numpy as np
 
 from mmjax import train
-from mmjax.checkpoint import Checkpointer
+from mmjax.checkpoint import Checkpointer, to_saveable
 from mmjax.errors import reports_user_errors
 from mmjax.run import build_run, programs
 
 MIB = 2**20
 
 
-def _nbytes(leaf) -> int:
-    if jax.dtypes.issubdtype(leaf.dtype, jax.dtypes.prng_key):
-        return int(np.size(jax.random.key_data(leaf)) * 4)
-    return int(np.prod(leaf.shape)) * leaf.dtype.itemsize
-
-
 def parts(carry, depth: int = 2, expand: str = "env/data/_impl") -> dict[str, int]:
-    """Bytes per subtree of the carry, `depth` path parts deep; below `expand`, per leaf."""
+    """Bytes per subtree of what a checkpoint of the carry stores (`to_saveable`: PRNG keys as
+    their raw words, empty arrays left out), `depth` path parts deep; below `expand`, per leaf."""
     out: dict[str, int] = {}
-    for path, leaf in jax.tree_util.tree_flatten_with_path(carry)[0]:
+    for path, leaf in jax.tree_util.tree_flatten_with_path(to_saveable(carry))[0]:
         name = jax.tree_util.keystr(path, simple=True, separator="/")
         keep = expand.count("/") + 2 if name.startswith(expand + "/") else depth
         key = "/".join(name.split("/")[:keep])
-        out[key] = out.get(key, 0) + _nbytes(leaf)
+        out[key] = out.get(key, 0) + int(np.size(leaf)) * np.dtype(leaf.dtype).itemsize
     return out
 
 

@@ -23,7 +23,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from mmjax.files import write_csv
+from mmjax.files import write_csv, write_text
 
 # Columns that depend on wall-clock time: everything else is reproducible exactly on CPU.
 TIMING_COLUMNS = ("time_s", "steps_per_s", "iteration_s")
@@ -247,6 +247,14 @@ def plot_curve(out_dir: str | Path, path: str | Path | None = None) -> Path:
 COMPARABLE = ("reference_mean_return", "eval_return")
 
 
+def _read_runs(runs: Sequence[str | Path], labels: Sequence[str] | None) -> tuple[list[str], list]:
+    """The runs' labels (default: their folder names) and their (header, rows) of metrics.csv."""
+    labels = list(labels) if labels else [Path(r).name for r in runs]
+    if len(labels) != len(runs):
+        raise ValueError(f"{len(runs)} runs but {len(labels)} labels")
+    return labels, [read_csv(Path(r) / "metrics.csv") for r in runs]
+
+
 def plot_comparison(runs: Sequence[str | Path], path: str | Path, labels: Sequence[str] | None = None,
                     title: str = "", metrics: Sequence[str] = COMPARABLE,
                     endpoint: tuple[float, float] | None = None) -> Path:
@@ -256,14 +264,11 @@ def plot_comparison(runs: Sequence[str | Path], path: str | Path, labels: Sequen
     Runs written before a column existed fall back to ``mean_return`` for the reference figure.
     ``endpoint`` = (env steps, return) marks a published figure on the env-steps panel."""
     plt = pyplot()
-    labels = list(labels) if labels else [Path(r).name for r in runs]
-    if len(labels) != len(runs):
-        raise ValueError(f"{len(runs)} runs but {len(labels)} labels")
+    labels, tables = _read_runs(runs, labels)
     styles = {"reference_mean_return": dict(ls="-"), "eval_return": dict(ls=":", marker="o", ms=3),
               "mean_return": dict(ls="--")}
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
-    for i, (run, label) in enumerate(zip(runs, labels)):
-        header, rows = read_csv(Path(run) / "metrics.csv")
+    for i, (label, (header, rows)) in enumerate(zip(labels, tables)):
         col = lambda name: np.array([r.get(name, np.nan) for r in rows], float)  # noqa: E731
         for name in metrics:
             source = name if name in header or name != "reference_mean_return" else "mean_return"
@@ -297,10 +302,7 @@ def comparison_table(runs: Sequence[str | Path], labels: Sequence[str] | None = 
     iteration (``info_nan_reset``, mean over the rows up to it) and the median of ``steps_per_s``
     over those rows. A column a run does not have reads ``n/a``; a figure not yet defined at that
     row (the reference's before every robot has an episode) reads ``-``."""
-    labels = list(labels) if labels else [Path(r).name for r in runs]
-    if len(labels) != len(runs):
-        raise ValueError(f"{len(runs)} runs but {len(labels)} labels")
-    tables = [read_csv(Path(r) / "metrics.csv") for r in runs]
+    labels, tables = _read_runs(runs, labels)
     empty = [str(r) for r, (_, rows) in zip(runs, tables) if not rows]
     if empty:
         raise ValueError(f"no iterations in {', '.join(empty)}")
@@ -356,9 +358,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    md = Path(args.out).with_suffix(".md")
-    md.write_text(table + "\n")
-    print(md)
+    print(write_text(Path(args.out).with_suffix(".md"), table + "\n"))
     print(table)
     return 0
 
