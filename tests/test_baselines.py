@@ -8,7 +8,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import functools
-import importlib.util
 import json
 from pathlib import Path
 
@@ -34,15 +33,9 @@ from mmjax.model import (
 )
 from mmjax.envs import Obs
 from mmjax.envs.toy import TARGET_SCALE, ToyEnv
+from experiment_scripts import load_script
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _load_sweep():
-    spec = importlib.util.spec_from_file_location("sweep_baselines", REPO / "experiments" / "sweep_baselines.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def variant_model(name: str, **dims) -> ModelSpec:
@@ -370,7 +363,7 @@ def test_sweep_trains_variants_over_seeds_and_reports(tmp_path):
     """The sweep script on the toy task: the MLP over 2 seeds and the GNN over 1 (3 runs, the GNN
     through the parallel path: its own process and log), the figure and the tables; calling it
     again skips the finished runs."""
-    sweep = _load_sweep()
+    sweep = load_script("sweep_baselines")
     out = tmp_path / "sweep"
     common = tiny_args()
     assert sweep.main(["--variants", "mlp", "--seeds", "0", "1", "--out", str(out), "--", *common]) == 0
@@ -394,7 +387,7 @@ def test_sweep_trains_variants_over_seeds_and_reports(tmp_path):
 
 
 def test_sweep_final_return_and_bands():
-    sweep = _load_sweep()
+    sweep = load_script("sweep_baselines")
     rows = [{"mean_return": v, "env_steps": 10.0 * i} for i, v in enumerate([np.nan, 1.0, 2.0, 3.0, 5.0])]
     assert sweep.final_return(rows, 0.1) == 5.0
     assert sweep.final_return(rows, 0.4) == 4.0

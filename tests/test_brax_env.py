@@ -20,6 +20,7 @@ from mmjax.brax_env import UnimalEnv, flat_observation
 from mmjax.config import EnvConfig
 from mmjax.envs import make_env, template_for
 from mmjax.model import flat_mlp_input
+from experiment_scripts import load_script
 from side_by_side import Started, compile_together, selected
 from unimals.robot import load_robot
 
@@ -207,17 +208,10 @@ def test_reset_draws_robots_from_probs(template):
     np.testing.assert_allclose(np.asarray(s.obs["state"]), np.asarray(flat_observation(s.pipeline_state.obs)))
 
 
-def _script():
-    spec = importlib.util.spec_from_file_location("brax_ppo", REPO / "experiments" / "brax_ppo.py")
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
-    return script
-
-
 def test_device_put_replicated_stand_in_matches_jax():
     """The stand-in the script installs where JAX no longer has jax.device_put_replicated (Brax
     0.14.2 calls it) gives what JAX 0.9's gives, and pmap takes it."""
-    script = _script()
+    script = load_script("brax_ppo")
     tree = {"a": jnp.arange(6.0).reshape(2, 3), "b": (jnp.int32(7), jnp.ones((4,), bool))}
     devices = jax.local_devices()
     mine = script.device_put_replicated(tree, devices)

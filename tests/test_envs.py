@@ -15,6 +15,7 @@ from mmjax import physics
 from mmjax.envs import TOKEN_SLICES, EnvConfig, EnvError, make_env
 from mmjax.envs import observations as O
 from mmjax.envs import terrain as T
+from experiment_scripts import load_script
 from side_by_side import compile_together
 from unimals.robot import load_robot, native_mjcf
 
@@ -504,12 +505,9 @@ def test_profile_terrain_counts_the_hfield_collision_work(ft, vt):
     """experiments/profile_terrain.py's count of MJX's height-field work: one pair per geom that
     can touch the field, and per pair 2 prisms per cell of a (ceil(2 r / 0.1) + 1)^2 sub-grid
     (0.1 m cells, r the largest bounding radius any robot has in that slot: MJX's rule)."""
-    import importlib.util
     import math
 
-    spec = importlib.util.spec_from_file_location("profile_terrain", HERE.parent / "experiments" / "profile_terrain.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("profile_terrain")
     assert mod.hfield_work(ft[0]) == (0, 0)
 
     env = vt[0]
@@ -535,11 +533,7 @@ def test_profile_terrain_counts_the_hfield_collision_work(ft, vt):
 def test_line_search_cap_covers_what_mujoco_c_needs(robots):
     """experiments/solver_stats.py: on random-action episodes MuJoCo C (which stops its line
     search when done) never needs more evaluations than the env's cap (EnvConfig.ls_iterations)."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("solver_stats", HERE.parent / "experiments" / "solver_stats.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("solver_stats")
     for robot in robots:
         niter, neval = mod.robot_counts(robot, episodes=1, steps=100, rng=np.random.default_rng(0))
         assert len(niter) == 100 * mod.FRAME_SKIP and niter.max() >= 1  # contacts: the solver ran

@@ -54,6 +54,7 @@ from mmjax.ppo import (
     update_running_stats,
     value_loss,
 )
+from experiment_scripts import load_script
 from side_by_side import in_threads
 
 SMALL = ModelSpec(d_model=32, num_layers=2, num_heads=2, ffn_dim=64, max_limbs=6)
@@ -604,13 +605,7 @@ def test_bench_model_flop_count_matches_the_hand_count():
     """experiments/bench_model.py's FLOPs (XLA's cost analysis of one step) against the count
     BENCHMARKS' floors use: a forward is 2 x tokens x matmul weights per network (attention's
     12 x 12 products add ~1 %), a gradient step ~3 forwards."""
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "experiments" / "bench_model.py"
-    spec = importlib.util.spec_from_file_location("bench_model", path)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_script("bench_model")
     cfg = ModelSpec()
     d, f, L = cfg.d_model, cfg.ffn_dim, cfg.max_limbs
     per_layer = d * 3 * d + d * d + d * f + f * d  # in_proj, out_proj, FFN

@@ -2,22 +2,18 @@
 event put in the trainer's phase and the op category its HLO metadata names."""
 
 import glob
-import importlib.util
 import re
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import pytest
 
+from experiment_scripts import load_script
+
 
 @pytest.fixture(scope="module")
 def profile_trace():
-    path = Path(__file__).resolve().parents[1] / "experiments" / "profile_trace.py"
-    spec = importlib.util.spec_from_file_location("profile_trace", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("profile_trace")
 
 
 def test_categories_from_metadata(profile_trace):

@@ -28,6 +28,7 @@ from mmjax.rollout import episode_metrics, init_episode_stats, update_episode_st
 from mmjax.template import build_template
 from unimals.robot import load_robot_dir
 
+from experiment_scripts import load_script
 from side_by_side import Started, selected
 
 REPO = Path(__file__).resolve().parents[1]
@@ -271,11 +272,7 @@ def test_background_compile_returns_its_result_and_raises_its_error():
 def test_checkpoint_size_parts_sum_the_leaves_by_subtree():
     """experiments/checkpoint_size.py's breakdown: bytes per subtree two levels deep, per leaf
     below the expanded one, typed PRNG keys as their raw uint32 words; the parts add up."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("checkpoint_size", REPO / "experiments" / "checkpoint_size.py")
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = load_script("checkpoint_size")
     tree = {"env": {"data": {"qpos": jnp.zeros((4, 3)), "_impl": {"efc_J": jnp.zeros((4, 5, 3)), "M": jnp.zeros(6)}},
                     "obs": jnp.zeros(2, jnp.int8)},
             "train": {"params": {"w": jnp.zeros((2, 2)), "b": jnp.zeros(2)}}, "key": jax.random.key(0)}
