@@ -25,6 +25,7 @@ import numpy as np
 from mmjax import train
 from mmjax.checkpoint import Checkpointer, to_saveable
 from mmjax.errors import reports_user_errors
+from mmjax.files import folder_bytes
 from mmjax.run import build_run, programs
 
 MIB = 2**20
@@ -74,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         saver = Checkpointer(folder / "checkpoints", keep=1)
         saver.save(0, carry.replace(env=state), {"iteration": 0})
         saver.close()
-        on_disk = sum(f.stat().st_size for f in (folder / "checkpoints").rglob("*") if f.is_file())
+        on_disk = folder_bytes(folder / "checkpoints")
         print(f"Orbax checkpoint on disk: {on_disk / 1e6:.1f} MB ({on_disk / MIB:.1f} MiB), "
               f"{on_disk / total:.3f} of the carry in memory")
     finally:

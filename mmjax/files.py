@@ -1,4 +1,5 @@
-"""Files a run or a command writes: atomically, so a kill never leaves half a file behind."""
+"""Files a run or a command writes: atomically, so a kill never leaves half a file behind; and what
+a folder of them weighs."""
 
 from __future__ import annotations
 
@@ -21,6 +22,11 @@ def write_text(path: str | os.PathLike, text: str) -> Path:
         os.fsync(f.fileno())
     os.replace(tmp, path)
     return path
+
+
+def folder_bytes(path: str | os.PathLike) -> int:
+    """The bytes of every file under ``path``, sub-folders included."""
+    return sum(f.stat().st_size for f in Path(path).rglob("*") if f.is_file())
 
 
 def write_json(path: str | os.PathLike, data: Any) -> Path:

@@ -29,6 +29,7 @@ import jax.numpy as jnp
 from mmjax.checkpoint import Checkpointer, complete_steps, restore_subtrees
 from mmjax.config import RUN_RECORD, Config, PPOConfig, load_json, read_record
 from mmjax.errors import UserError, reports_user_errors
+from mmjax.files import folder_bytes
 from mmjax.model import ActorCritic, ModelSpec, RobotStructure, init_params
 from mmjax.ppo import RunningStats, make_policy_fns, normalize
 
@@ -193,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--step", type=int, default=None, help="checkpoint (default: the latest)")
     args = p.parse_args(argv)
     out = export_policy(args.run, args.out, args.step)
-    size = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
+    size = folder_bytes(out)
     check = load_policy(out)  # the export reads back as a policy
     print(f"exported {args.run} -> {out} ({size / 2**20:.1f} MiB); check: "
           f"{check.model.cfg.arch} policy at step {check.step}")

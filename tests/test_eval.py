@@ -25,6 +25,7 @@ import pytest
 from mmjax import analysis, train
 from mmjax import eval as ev
 from mmjax.eval import EvalError, EvalResult, Evaluator, bootstrap_ci, load_robots_for, make_eval_env, rollout_trajectory
+from mmjax.files import folder_bytes
 from mmjax.finetune import init_from_checkpoint, named_leaves
 from mmjax.policy import PolicyError, load_policy, resolve_checkpoint
 from mmjax.render import tile
@@ -141,8 +142,7 @@ def test_exported_policy_loads_as_the_run(source_run, policy, tmp_path, capsys):
         np.testing.assert_array_equal(np.asarray(getattr(got.obs_stats, field)),
                                       np.asarray(getattr(policy.obs_stats, field)))
     # smaller than the run's checkpoint (no optimiser, no env state); a second export is refused
-    size = lambda d: sum(f.stat().st_size for f in (d / "checkpoints").rglob("*") if f.is_file())  # noqa: E731
-    assert size(out) < size(source_run)
+    assert folder_bytes(out / "checkpoints") < folder_bytes(source_run / "checkpoints")
     assert policy_main(["export", str(source_run), str(out)]) == 2
     assert "already holds checkpoints" in capsys.readouterr().err
     # it is no training state: --resume says so (before building anything) instead of an Orbax tree mismatch
