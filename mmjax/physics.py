@@ -267,6 +267,10 @@ def reset(
     renormalize_quat: bool = True,
     terrain: jax.Array | None = None,
 ) -> mjx.Data:
-    """Places each env's robot at its initial pose (`reset_state`) and runs forward dynamics."""
+    """Each env's robot at its initial pose (`reset_state`), `restart`ed, with the positions an
+    observation reads (`kinematics`): the start of every episode, the first and each auto-reset.
+    Not forward dynamics: the first `step` computes all of it from (qpos, qvel, ctrl) and the
+    zeroed warm start, whatever else ``data`` holds, and a full forward compiles the collision
+    and solver code a second time in every program that resets."""
     qpos, qvel = reset_state(stacked, qpos_mask, qvel_mask, robot_idx, key, noise, renormalize_quat)
-    return forward(stacked, robot_idx, restart(data, qpos, qvel), terrain)
+    return kinematics(stacked, robot_idx, restart(data, qpos, qvel), terrain)

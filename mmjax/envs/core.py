@@ -143,11 +143,10 @@ class Env:
         """The per-env elevation data physics reads: the state's, None on flat terrain."""
         return None if self.spec is None else terrain
 
-    def reset_state(self, robot_idx, key):
-        """(qpos, qvel) of fresh episodes of these robots (`mmjax.physics.reset_state` with the
-        env's noise and quaternion setting)."""
-        return physics.reset_state(self.stacked, self._qmask, self._vmask, robot_idx, key,
-                                   self.config.reset_noise, self.config.renormalize_reset_quat)
+    def _start(self, data, robot_idx, key, terrain):
+        """``data`` at the start of new episodes of these robots (`mmjax.physics.reset`)."""
+        return physics.reset(self.stacked, self._qmask, self._vmask, data, robot_idx, key, self.config.reset_noise,
+                             self.config.renormalize_reset_quat, self.physics_terrain(terrain))
 
     def _ground_and_hfield(self, d, terrain):
         """(ground height under the torso, 1410 heightmap) for one env."""
@@ -198,10 +197,7 @@ class Env:
         else:
             robot_idx = jnp.asarray(robot_idx, jnp.int32).reshape(N)
         terrain = self._new_terrain(kt, N)
-        data = physics.reset(self.stacked, self._qmask, self._vmask,
-                             physics.batch_data(self.template, N, self.config.physics_backend), robot_idx,
-                             kq, self.config.reset_noise, self.config.renormalize_reset_quat,
-                             self.physics_terrain(terrain))
+        data = self._start(physics.batch_data(self.template, N, self.config.physics_backend), robot_idx, kq, terrain)
         obs = self.observe(data, robot_idx, terrain)
         zf, zi, zb = jnp.zeros((N,), jnp.float32), jnp.zeros((N,), jnp.int32), jnp.zeros((N,), bool)
         info = dict(fell=zb, edge=zb, success=zb, timeout=zb, nan_reset=zb, terrain_reused=zb,
@@ -274,10 +270,8 @@ class Env:
                 terrain,
             )
             reused = done & (jnp.cumsum(done) > B)
-        qpos, qvel = self.reset_state(new_k, kq)
-        fresh = physics.restart(data, qpos, qvel)
-        fresh = jax.tree.map(lambda x: jnp.nan_to_num(x) if jnp.issubdtype(x.dtype, jnp.floating) else x, fresh)
-        fresh = physics.kinematics(self.stacked, new_k, fresh, self.physics_terrain(terrain))
+        finite = jax.tree.map(lambda x: jnp.nan_to_num(x) if jnp.issubdtype(x.dtype, jnp.floating) else x, data)
+        fresh = self._start(finite, new_k, kq, terrain)
         data_next = physics.select(done, fresh, data)
         obs = _where(done, self.observe(data_next, new_k, terrain), final_obs)
 
