@@ -65,12 +65,12 @@ class TerrainCheck:
 @functools.partial(jax.jit, static_argnames=("steps", "frame_skip", "terrain_geom"))
 def _settle(stacked, k, h, d, *, steps: int, frame_skip: int, terrain_geom: int):
     """The env's own physics (`mmjax.physics`) for robot k on elevation data h, a batch of one:
-    `d` forward, then `steps` control steps of zero control; per step the deepest terrain
+    `steps` control steps of zero control from `d`'s (qpos, qvel) (each step computes its
+    forward dynamics first, so no forward of its own is needed); per step the deepest terrain
     penetration of every geom, the number of terrain contacts and the torso position. One jitted
     program (eager MJX compiles op by op: minutes), at module level so that tasks with the same
     template (obstacles and cylinders) share its compile."""
     idx, h = k[None], h[None]
-    d = physics.forward(stacked, idx, d, h)
 
     def body(d, _):
         d = physics.step(stacked, idx, d, d.ctrl, frame_skip, h)
