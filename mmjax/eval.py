@@ -180,8 +180,10 @@ def make_eval_env(policy, robots, task: str | None = None, num_envs: int = 1, ep
 
 class Evaluator:
     """Evaluates a policy on an env's robots, R trials each, in batches of env.num_envs envs.
-    One compile, reused by every call: other trials and seeds, and other checkpoints of the
-    same architecture (``policy=``; the parameters are arguments of the program)."""
+    One compile, reused by every call: other trials and seeds, other checkpoints of the same
+    architecture (``policy=``; the parameters are arguments of the program) and either action
+    mode (``deterministic=``, by default the constructor's: an argument of the program too, so a
+    protocol of mean and sampled actions compiles its episodes once)."""
 
     def __init__(self, policy, env, deterministic: bool = True, device_lock=None):
         self.policy, self.env, self.deterministic = policy, env, deterministic
@@ -189,7 +191,12 @@ class Evaluator:
         # the evaluation from overlapping another process's timed benchmark on the same device
         self._device_lock = device_lock or contextlib.nullcontext
         act = policy.act_fn
-        self._jit = jax.jit(make_episode_fn(lambda p, s, obs, k: act(p, s, obs, k, deterministic), env))
+
+        def act_in_mode(params_and_mode, s, obs, k):
+            params, mean = params_and_mode
+            return jax.lax.cond(mean, lambda: act(params, s, obs, k, True), lambda: act(params, s, obs, k, False))
+
+        self._jit = jax.jit(make_episode_fn(act_in_mode, env))
         self._run = None
         self.compile_s = math.nan
 
@@ -204,8 +211,10 @@ class Evaluator:
         a, b = self.policy.config, policy.config
         return self.policy.spec == policy.spec and a.ppo.obs_clip == b.ppo.obs_clip and a.ppo.norm_eps == b.ppo.norm_eps
 
-    def __call__(self, trials: int = DEFAULT_TRIALS, seed: int = 0, policy=None) -> EvalResult:
+    def __call__(self, trials: int = DEFAULT_TRIALS, seed: int = 0, policy=None,
+                 deterministic: bool | None = None) -> EvalResult:
         policy = policy or self.policy
+        deterministic = self.deterministic if deterministic is None else bool(deterministic)
         if not self.compatible(policy):
             raise EvalError(f"{policy.name}: another architecture than {self.policy.name}; build its own Evaluator")
         if trials < 1:
@@ -218,7 +227,7 @@ class Evaluator:
         t0 = time.perf_counter()
         rets, lens = [], []
         for c in range(chunks):
-            args = (policy.params, policy.obs_stats, jnp.asarray(padded[c * N:(c + 1) * N]),
+            args = ((policy.params, jnp.asarray(deterministic)), policy.obs_stats, jnp.asarray(padded[c * N:(c + 1) * N]),
                     jax.random.fold_in(key, c))
             run = self._compiled(*args)
             if c == 0:
@@ -234,7 +243,7 @@ class Evaluator:
         lengths = np.concatenate(lens)[: jobs.size].reshape(K, trials)
         return EvalResult(
             robots=tuple(r.name for r in env.template.robots), returns=returns, lengths=lengths,
-            task=env.task, deterministic=self.deterministic, seed=seed, policy=policy.name,
+            task=env.task, deterministic=deterministic, seed=seed, policy=policy.name,
             episode_length=env.config.episode_length, eval_s=eval_s, compile_s=self.compile_s,
         )
 

@@ -176,12 +176,12 @@ def evaluators(policy):
     "noisy" (6-step episodes with the run's reset noise), and on an env whose every episode
     starts at rest (no reset noise) and ends by a fall once the torso is at its standing height
     h0 (fall ratio 1: landing from the 0.2 m spawn gap ends most episodes before the 20-step
-    time limit) "still", deterministic, and "stochastic". Values: (policy, env, evaluator)."""
+    time limit) "still", deterministic unless called with ``deterministic=False`` (one program
+    for both modes). Values: (policy, env, evaluator)."""
     noisy = make_eval_env(policy, load_robots_for(policy, HAND_ROBOTS), "ft", num_envs=4, episode_length=6)
     p = _with_env(policy, reset_noise=0.0, fall_ratio=1.0)
     still = make_eval_env(p, load_robots_for(p, HAND_ROBOTS), "ft", num_envs=4, episode_length=20)
-    made = {"noisy": (policy, noisy, Evaluator(policy, noisy)), "still": (p, still, Evaluator(p, still)),
-            "stochastic": (p, still, Evaluator(p, still, deterministic=False))}
+    made = {"noisy": (policy, noisy, Evaluator(policy, noisy)), "still": (p, still, Evaluator(p, still))}
     in_threads(*((evaluator, 1) for _, _, evaluator in made.values()))
     return made
 
@@ -229,11 +229,11 @@ def test_reported_return_is_the_sum_of_the_first_episodes_raw_rewards(evaluators
 def test_stochastic_evaluation_samples_actions(evaluators):
     """--stochastic samples actions: without reset noise the deterministic trials of a robot
     are equal (see above), the stochastic ones differ from each other and from them; the same
-    seed repeats them, another seed does not."""
-    det = evaluators["still"][2](trials=2, seed=0)
-    evaluator = evaluators["stochastic"][2]
-    a, b, c = evaluator(trials=2, seed=0), evaluator(trials=2, seed=0), evaluator(trials=2, seed=1)
-    assert not a.deterministic and not a.summary()["deterministic"]
+    seed repeats them, another seed does not. Both modes from one evaluator (one program)."""
+    evaluator = evaluators["still"][2]
+    det = evaluator(trials=2, seed=0)
+    a, b, c = (evaluator(trials=2, seed=s, deterministic=False) for s in (0, 0, 1))
+    assert not a.deterministic and not a.summary()["deterministic"] and det.deterministic
     np.testing.assert_array_equal(a.returns, b.returns)
     assert np.all(a.returns[:, 0] != a.returns[:, 1]), a.returns
     assert np.all(a.returns != det.returns) and np.all(a.returns != c.returns), (a.returns, c.returns)
