@@ -10,10 +10,12 @@ OUT/variants/KIND; existing folders are reused), ``--per-robot`` variants per tr
 the paper's 1600 + 800). ``--sets name=DIR`` adds folders, ``--no-defaults`` drops the default
 ones, ``--with-train`` adds the training robots themselves as a reference.
 
-Every checkpoint is evaluated on every set (`mmjax.eval`: deterministic actions, ``--trials``
-episodes per robot, mean of per-robot means with a 95% bootstrap CI over robots). Written to
-OUT: ``zero_shot.csv`` (one row per checkpoint and set), ``per_robot/LABEL_SET.csv``, and
-``zero_shot.png``: one group of bars per set, one bar per checkpoint, CI error bars.
+Every checkpoint is evaluated on every set (`mmjax.eval`: ``--trials`` episodes per robot, mean
+of per-robot means with a 95% bootstrap CI over robots) in each of ``--modes``: the policy's mean
+action (``deterministic``) and sampled actions with dropout on (``stochastic``, the only way the
+original code acts); both modes run the same compiled episodes. Written to OUT: ``zero_shot.csv``
+(one row per checkpoint, set and mode), ``per_robot/LABEL_SET_MODE.csv``, and ``zero_shot.png``:
+one group of bars per set, one bar per checkpoint (and mode, where there are two), CI error bars.
 """
 
 from __future__ import annotations
@@ -28,12 +30,13 @@ sys.path.insert(0, str(REPO / "experiments"))
 from bench_env import timing_lock  # noqa: E402  (MMJAX_BENCH_LOCK: runs never overlap a benchmark's timing)
 
 from mmjax.analysis import plot_zero_shot  # noqa: E402
-from mmjax.eval import Evaluator, evaluate_sets, load_robots_for, make_eval_env  # noqa: E402
+from mmjax.eval import Evaluator, load_robots_for, make_eval_env, sets_env, split_result  # noqa: E402
 from mmjax.files import write_json, write_records  # noqa: E402
 from mmjax.policy import load_policy  # noqa: E402
 from unimals.variants import main as variants_main  # noqa: E402
 
 KINDS = ("armature", "density", "damping", "gear", "limb_shape", "joint_angle")
+MODES = ("deterministic", "stochastic")
 
 
 def make_variants(train_dir: Path, out: Path, kind: str, per_robot: int, seed: int) -> Path:
@@ -68,7 +71,10 @@ def main(argv=None) -> int:
     p.add_argument("--one-compile", action="store_true",
                    help="all sets in one padded env per checkpoint (`mmjax.eval.evaluate_sets`): one "
                         "compile instead of one per set, reset noise drawn in another layout")
+    p.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES,
+                   help="action modes: the mean action and/or sampled actions (default both)")
     args = p.parse_args(argv)
+    modes = list(dict.fromkeys(args.modes))
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -94,24 +100,28 @@ def main(argv=None) -> int:
         p.error("give one --labels entry per --runs entry")
     rows = []
     (out / "per_robot").mkdir(exist_ok=True)
-    def record(label, name, res):
+    def record(label, name, mode, res):
         s = res.summary(seed=args.seed)
-        rows.append({"label": label, "set": name, "policy": s["policy"], "task": s["task"], "robots": s["robots"],
-                     "trials": s["trials"], "return_mean": s["return_mean"], "return_ci_low": s["return_ci_low"],
-                     "return_ci_high": s["return_ci_high"], "length_mean": s["length_mean"],
-                     "eval_s": s["eval_s"], "compile_s": s["compile_s"]})
-        write_records(out / "per_robot" / f"{label}_{name}.csv", res.per_robot())
-        print(f"{label:>16} {name:>12}: {s['return_mean']:9.2f} [{s['return_ci_low']:.2f}, "
+        rows.append({"label": label, "set": name, "mode": mode, "policy": s["policy"], "task": s["task"],
+                     "robots": s["robots"], "trials": s["trials"], "return_mean": s["return_mean"],
+                     "return_ci_low": s["return_ci_low"], "return_ci_high": s["return_ci_high"],
+                     "length_mean": s["length_mean"], "eval_s": s["eval_s"], "compile_s": s["compile_s"]})
+        write_records(out / "per_robot" / f"{label}_{name}_{mode}.csv", res.per_robot())
+        print(f"{label:>16} {name:>12} {mode:>13}: {s['return_mean']:9.2f} [{s['return_ci_low']:.2f}, "
               f"{s['return_ci_high']:.2f}] over {s['robots']} robots x {s['trials']} "
               f"({s['eval_s']:.1f} s + {s['compile_s']:.1f} s compile)", flush=True)
 
+    def run_modes(evaluator, pol, label, names_and_sizes):
+        for mode in modes:
+            res = evaluator(args.trials, args.seed, policy=pol, deterministic=mode == "deterministic")
+            for (name, _), part in zip(names_and_sizes, split_result(res, [n for _, n in names_and_sizes])):
+                record(label, name, mode, part)
+
     if args.one_compile:
         for pol, label in zip(policies, labels):
-            results = evaluate_sets(pol, sets, args.task, trials=args.trials, seed=args.seed,
-                                    episode_length=args.episode_length, limit=args.limit, max_envs=args.max_envs,
-                                    device_lock=timing_lock)
-            for name, res in results.items():
-                record(label, name, res)
+            env, sizes = sets_env(pol, sets, args.task, trials=args.trials, episode_length=args.episode_length,
+                                  limit=args.limit, max_envs=args.max_envs)
+            run_modes(Evaluator(pol, env, device_lock=timing_lock), pol, label, list(zip(sets, sizes)))
     else:
         for name, folder in sets.items():
             evaluators: dict = {}  # checkpoints of one architecture and env settings share one compile
@@ -122,10 +132,13 @@ def main(argv=None) -> int:
                     env = make_eval_env(pol, robots, args.task, min(len(robots) * args.trials, args.max_envs),
                                         args.episode_length)
                     evaluators[key] = Evaluator(pol, env, device_lock=timing_lock)
-                record(label, name, evaluators[key](args.trials, args.seed, policy=pol))
+                run_modes(evaluators[key], pol, label, [(name, evaluators[key].env.num_robots)])
     write_records(out / "zero_shot.csv", rows)
     task = args.task or "each run's task"
-    fig = plot_zero_shot(rows, labels, list(sets), out / "zero_shot.png", f"zero-shot, {task}, {args.trials} trials per robot")
+    bars = labels if len(modes) == 1 else [f"{label} ({mode})" for label in labels for mode in modes]
+    plotted = rows if len(modes) == 1 else [dict(r, label=f"{r['label']} ({r['mode']})") for r in rows]
+    fig = plot_zero_shot(plotted, bars, list(sets), out / "zero_shot.png",
+                         f"zero-shot, {task}, {args.trials} trials per robot")
     write_json(out / "zero_shot.json", rows)
     print(f"wrote {out / 'zero_shot.csv'} and {fig}")
     return 0

@@ -283,14 +283,22 @@ def evaluate_sets(policy, sets: dict[str, str | Path], task: str | None = None, 
     union's template costs; each robot's dynamics are its own (the template is exact), but the
     reset noise is drawn in another layout, so trial-by-trial numbers differ from an `evaluate`
     of the set alone."""
+    env, sizes = sets_env(policy, sets, task, trials=trials, episode_length=episode_length, limit=limit,
+                          max_envs=max_envs)
+    result = Evaluator(policy, env, deterministic, device_lock)(trials, seed)
+    return dict(zip(sets, split_result(result, sizes)))
+
+
+def sets_env(policy, sets: dict[str, str | Path], task: str | None = None, *, trials: int = DEFAULT_TRIALS,
+             episode_length: int | None = None, limit: int | None = None, max_envs: int = 4096):
+    """(env, robots per set) of `evaluate_sets`: one eval env over the robots of all the sets,
+    in order, for an `Evaluator` whose results `split_result` cuts back per set."""
     robots, sizes = [], []
     for folder in sets.values():
         found = load_robots_for(policy, folder, limit)
         robots += found
         sizes.append(len(found))
-    env = make_eval_env(policy, robots, task, min(len(robots) * trials, max_envs), episode_length)
-    result = Evaluator(policy, env, deterministic, device_lock)(trials, seed)
-    return dict(zip(sets, split_result(result, sizes)))
+    return make_eval_env(policy, robots, task, min(len(robots) * trials, max_envs), episode_length), sizes
 
 
 # --------------------------------------------------------------------------------------------

@@ -5,8 +5,9 @@ its training state), `mmjax.eval` (pinned robots, first episodes, bootstrap CI),
 `mmjax.render` (a frame that is not blank, grid tiles that show their robots). CPU and tiny: one
 source checkpoint per module from a one-iteration toy-task run whose model has the real env's
 token layout (12 x 52), so its policy also drives the MJX env of the hand robots; MJX compiles:
-two evaluators (deterministic, with and without reset noise) and a stochastic one, side by
-side, and one trajectory recorder."""
+two evaluators (with and without reset noise; each acts in both modes), side by side, and one
+trajectory recorder; the zero-shot script's evaluator is the first of them again (the run's
+compilation cache holds it)."""
 
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ from mmjax.files import folder_bytes
 from mmjax.finetune import init_from_checkpoint, named_leaves
 from mmjax.policy import PolicyError, load_policy, resolve_checkpoint
 from mmjax.render import tile
+from experiment_scripts import load_script
 from side_by_side import in_threads
 
 HERE = Path(__file__).parent
@@ -237,6 +239,25 @@ def test_stochastic_evaluation_samples_actions(evaluators):
     np.testing.assert_array_equal(a.returns, b.returns)
     assert np.all(a.returns[:, 0] != a.returns[:, 1]), a.returns
     assert np.all(a.returns != det.returns) and np.all(a.returns != c.returns), (a.returns, c.returns)
+
+
+@pytest.mark.slow
+def test_zero_shot_script_reports_both_modes(source_run, evaluators, tmp_path):
+    """experiments/zero_shot.py on a folder given as a set: one row per set and mode, the
+    deterministic one the figures of an evaluator of the same env (same seed, trials), the
+    stochastic one other figures; per-robot files and the bar plot written."""
+    out = tmp_path / "zs"
+    args = ["--runs", str(source_run), "--labels", "toy", "--task", "ft", "--no-defaults", "--sets",
+            f"hand={HAND_ROBOTS}", "--trials", "2", "--episode-length", "6", "--max-envs", "4", "--one-compile",
+            "--out", str(out)]
+    assert load_script("zero_shot").main(args) == 0
+    rows = {r["mode"]: r for r in json.loads((out / "zero_shot.json").read_text())}
+    assert set(rows) == {"deterministic", "stochastic"} and all(r["set"] == "hand" for r in rows.values())
+    same = evaluators["noisy"][2](trials=2, seed=0).summary(seed=0)
+    assert rows["deterministic"]["return_mean"] == pytest.approx(same["return_mean"], rel=1e-6)
+    assert rows["stochastic"]["return_mean"] != rows["deterministic"]["return_mean"]
+    assert {p.name for p in (out / "per_robot").iterdir()} == {"toy_hand_deterministic.csv", "toy_hand_stochastic.csv"}
+    assert (out / "zero_shot.png").stat().st_size > 0 and (out / "zero_shot.csv").is_file()
 
 
 def test_confidence_interval_is_over_robot_means():
