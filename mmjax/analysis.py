@@ -183,8 +183,10 @@ def plot_similarity(matrices: dict[str, np.ndarray], path, title: str = "", num_
 
 def plot_zero_shot(rows: list[dict], labels: list[str], sets: list[str], path, title: str = "") -> Path:
     """The zero-shot bar plot: one group of bars per robot set, one bar per policy (`labels`),
-    95% CI error bars. `rows` are dicts with label, set, return_mean, return_ci_low and
-    return_ci_high (`mmjax.eval.EvalResult.summary` plus label and set)."""
+    95% CI error bars; where a set is named ``train`` (the policy's own training robots), each
+    policy's figure there is also drawn across the plot as its reference line. `rows` are dicts
+    with label, set, return_mean, return_ci_low and return_ci_high
+    (`mmjax.eval.EvalResult.summary` plus label and set)."""
     plt = pyplot()
     width = 0.8 / max(1, len(labels))
     fig, ax = plt.subplots(figsize=(1.4 * len(sets) * max(1, len(labels)) ** 0.5 + 2, 4))
@@ -194,7 +196,9 @@ def plot_zero_shot(rows: list[dict], labels: list[str], sets: list[str], path, t
         mean = np.array([by_set[s]["return_mean"] for s in sets])
         lo = mean - np.array([by_set[s]["return_ci_low"] for s in sets])
         hi = np.array([by_set[s]["return_ci_high"] for s in sets]) - mean
-        ax.bar(x + (i - (len(labels) - 1) / 2) * width, mean, width, yerr=[lo, hi], capsize=3, label=label)
+        bars = ax.bar(x + (i - (len(labels) - 1) / 2) * width, mean, width, yerr=[lo, hi], capsize=3, label=label)
+        if "train" in by_set:
+            ax.axhline(by_set["train"]["return_mean"], color=bars.patches[0].get_facecolor(), ls="--", lw=0.9)
     ax.set_xticks(x, sets, rotation=20)
     ax.set_ylabel("episode return (mean over robots)")
     ax.axhline(0, color="k", lw=0.6)
