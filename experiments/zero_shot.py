@@ -69,7 +69,7 @@ def main(argv=None) -> int:
     p.add_argument("--no-defaults", action="store_true", help="only the --sets folders")
     p.add_argument("--with-train", action="store_true", help="also the training robots")
     p.add_argument("--one-compile", action="store_true",
-                   help="all sets in one padded env per checkpoint (`mmjax.eval.evaluate_sets`): one "
+                   help="all sets in one padded env per checkpoint (`mmjax.eval.sets_env`, as `evaluate_sets`): one "
                         "compile instead of one per set, reset noise drawn in another layout")
     p.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES,
                    help="action modes: the mean action and/or sampled actions (default both)")

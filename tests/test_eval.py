@@ -5,9 +5,8 @@ its training state), `mmjax.eval` (pinned robots, first episodes, bootstrap CI),
 `mmjax.render` (a frame that is not blank, grid tiles that show their robots). CPU and tiny: one
 source checkpoint per module from a one-iteration toy-task run whose model has the real env's
 token layout (12 x 52), so its policy also drives the MJX env of the hand robots; MJX compiles:
-two evaluators (with and without reset noise; each acts in both modes), side by side, and one
-trajectory recorder; the zero-shot script's evaluator is the first of them again (the run's
-compilation cache holds it)."""
+two evaluators (with and without reset noise; each acts in both modes), side by side, one
+trajectory recorder, and the zero-shot script's own evaluator."""
 
 from __future__ import annotations
 
