@@ -1,7 +1,7 @@
 """The model side of an iteration alone: is the Transformer's PPO step bound by its matmuls?
 
     python experiments/bench_model.py [--batch 5120] [--rollout-batch 2048] [--steps 16] \
-        [--variants highest default bf16 bf16act nodrop]
+        [--variants highest default bf16 bf16act nodrop elemattn]
 
 Times, on random tokens of the default config's shapes (12 tokens of 52 features, some padded),
 (a) ``forward``: actor + critic on a rollout batch, the policy call of one env step, and
@@ -12,7 +12,9 @@ launch cost is spread. Variants: ``highest`` f32 matmuls at full precision
 Ampere and later float32 matmuls may run as TF32 on tensor cores), ``bf16``
 (`ModelConfig.matmul_dtype = "bfloat16"`, float32 accumulation), ``bf16act`` bf16 operands and
 bf16 activations off the residual stream (`ModelConfig.activation_dtype`), ``nodrop`` default precision
-without the embedding dropout (what its per-sample masks cost). FLOPs are XLA's
+without the embedding dropout (what its per-sample masks cost), ``elemattn`` default precision
+with the attention's per-head products as fused broadcast-multiply-sums
+(`ModelConfig.attention_impl = "elementwise"`). FLOPs are XLA's
 `cost_analysis()` of each compiled program; the rate is FLOPs / median seconds.
 
 If the rate at ``default`` is far below the card's TF32 / float32 peak and ``bf16`` gains
@@ -39,7 +41,7 @@ from mmjax import config as C  # noqa: E402
 from mmjax.model import ActorCritic, ModelSpec, apply_model, init_params  # noqa: E402
 from profile_iteration import _dtypes, median_call_s  # noqa: E402
 
-VARIANTS = ("highest", "default", "bf16", "bf16act", "nodrop")
+VARIANTS = ("highest", "default", "bf16", "bf16act", "nodrop", "elemattn")
 
 
 def model_config(variant: str, base: ModelSpec) -> ModelSpec:
@@ -47,6 +49,8 @@ def model_config(variant: str, base: ModelSpec) -> ModelSpec:
         return dataclasses.replace(base, **_dtypes("bfloat16" if variant == "bf16" else "bfloat16act"))
     if variant == "nodrop":
         return dataclasses.replace(base, embed_dropout=0.0)
+    if variant == "elemattn":
+        return dataclasses.replace(base, attention_impl="elementwise")
     if variant in ("highest", "default"):
         return base
     raise ValueError(f"unknown variant {variant!r}; choose from {VARIANTS}")

@@ -14,8 +14,8 @@
 #   env          padded 100-robot batch vs native MJX on the largest robot, 4k-64k envs
 #   scaling      env steps/s vs number of envs (1k-64k) and vs K robots (10, 100, 1000 generated)
 #   model        the model side alone: forward and gradient step at full f32 precision, JAX's
-#                default precision, bf16 operands, bf16 activations, no dropout, with XLA's
-#                FLOPs and the achieved rate
+#                default precision, bf16 operands, bf16 activations, no dropout, elementwise
+#                attention, with XLA's FLOPs and the achieved rate
 #   profile      where an iteration's time goes (rollout / update / iteration, float32 vs
 #                bfloat16, PROFILE_SHAPES) and env-only steps/s of every task, one process each
 #   train        the default training run on the robots, TIME_MIN minutes

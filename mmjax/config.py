@@ -76,6 +76,12 @@ class ModelConfig:
     attention projections, the FFN's hidden layer, and their gradients (the residual stream,
     softmax, heads and parameters stay float32). bfloat16 halves the bytes of the update's
     largest tensors and implies bfloat16 matmul operands; the original computes in float32."""
+    attention_impl: Literal["einsum", "elementwise"] = "einsum"
+    """How self-attention's two small products per head (scores, weighted values; L x L) are
+    computed: einsum (batched matrix products) or elementwise (broadcast multiply and sum, which
+    XLA fuses into one kernel each). In float32 the same attention up to summation order (einsum
+    rounds the weights to bfloat16 under bfloat16 activations, elementwise keeps them float32); a
+    speed option."""
 
     # ---- Baselines and ablations of the paper, all trained by the same PPO loop. The table of
     # paper names -> flags is `VARIANTS` below; docs in `mmjax/model.py`.

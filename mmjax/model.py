@@ -133,6 +133,7 @@ class SelfAttention(nn.Module):
     dropout_rate: float
     matmul_dtype: str = "float32"
     activation_dtype: str = "float32"
+    impl: str = "einsum"  # ModelConfig.attention_impl
 
     @nn.compact
     def __call__(self, x, key_padding_mask, dropout_keys):
@@ -149,13 +150,25 @@ class SelfAttention(nn.Module):
         )(x)
         q, k, v = jnp.split(qkv.reshape(batch, length, 3, self.num_heads, head_dim), 3, axis=2)
         q, k, v = q[:, :, 0], k[:, :, 0], v[:, :, 0]  # (B, L, H, hd)
-        logits = jnp.einsum("bqhd,bkhd->bhqk", q, k, preferred_element_type=jnp.float32) / math.sqrt(head_dim)
+        if self.impl == "elementwise":
+            # (B, Lq, Lk, H, hd) products summed over hd: one fused kernel instead of B*H tiny
+            # matrix products (L is 12)
+            f32 = jnp.float32
+            logits = jnp.sum(q.astype(f32)[:, :, None] * k.astype(f32)[:, None], axis=-1).transpose(0, 3, 1, 2)
+        else:
+            logits = jnp.einsum("bqhd,bkhd->bhqk", q, k, preferred_element_type=jnp.float32)
+        logits = logits / math.sqrt(head_dim)
         big_negative = jnp.finfo(logits.dtype).min
         logits = jnp.where(key_padding_mask[:, None, None, :], big_negative, logits)
         weights = jax.nn.softmax(logits, axis=-1)
         self.sow("intermediates", "attention_weights", weights)
         weights = SampleDropout(self.dropout_rate, name="attn_dropout")(weights, dropout_keys)
-        out = jnp.einsum("bhqk,bkhd->bqhd", weights.astype(v.dtype), v).reshape(batch, length, d_model)
+        if self.impl == "elementwise":
+            w = weights.transpose(0, 2, 3, 1)[..., None]  # (B, Lq, Lk, H, 1)
+            out = jnp.sum(w * v.astype(jnp.float32)[:, None], axis=2).astype(v.dtype)
+        else:
+            out = jnp.einsum("bhqk,bkhd->bqhd", weights.astype(v.dtype), v)
+        out = out.reshape(batch, length, d_model)
         return TorchLinear(
             d_model, bias_init=nn.initializers.zeros, matmul_dtype=self.matmul_dtype,
             out_dtype=self.activation_dtype, name="out_proj",
@@ -176,7 +189,8 @@ class EncoderBlock(nn.Module):
         drop = lambda x, name: SampleDropout(cfg.encoder_dropout, name=name)(x, dropout_keys)
         linear = lambda features, name: TorchLinear(features, matmul_dtype=cfg.matmul_dtype, out_dtype=act, name=name)
         y = nn.LayerNorm(epsilon=cfg.layer_norm_eps, dtype=act, name="norm1")(h)
-        y = SelfAttention(cfg.num_heads, cfg.encoder_dropout, cfg.matmul_dtype, act, name="self_attn")(
+        y = SelfAttention(cfg.num_heads, cfg.encoder_dropout, cfg.matmul_dtype, act, cfg.attention_impl,
+                          name="self_attn")(
             y, key_padding_mask, dropout_keys
         )
         h = h + drop(y, "dropout1").astype(h.dtype)

@@ -347,6 +347,41 @@ def test_bfloat16_activations_halve_the_blocks_tensors_and_stay_close():
     _assert_within_bf16_rounding(bf16, f32, mask)
 
 
+def test_elementwise_attention_is_the_einsum_attention():
+    """`attention_impl = "elementwise"` computes the same network as the einsum attention:
+    outputs, attention weights and every parameter's gradient agree to float32 rounding (with
+    padding tokens and dropout masks), and its attention really has no matrix products left
+    (the einsum network's gradient program has 2 per block and network more)."""
+    cfg = dataclasses.replace(SMALL, num_layers=1, embed_dropout=0.1, encoder_dropout=0.1)
+    tokens, mask, _ = _tokens_and_masks(cfg, jax.random.key(1), real_tokens=tuple(range(1, 7)) * 4)
+    params = init_params(ActorCritic(cfg), jax.random.key(0))
+    keys = jax.random.split(jax.random.key(3), tokens.shape[0])
+    results = {}
+    for impl in ("einsum", "elementwise"):
+        model = ActorCritic(dataclasses.replace(cfg, attention_impl=impl))
+
+        def loss(p):
+            mean, _, value = apply_model(model, p, tokens, mask, None, keys)
+            return jnp.sum(mean * jnp.arange(mean.shape[-1])) + jnp.sum(value)
+
+        outputs = apply_model(model, params, tokens, mask, None, keys)
+        weights = attention_weights(model, params, tokens, mask)
+        grad_jaxpr = str(jax.make_jaxpr(jax.grad(loss))(params))
+        results[impl] = (outputs, weights, jax.grad(loss)(params), grad_jaxpr.count("dot_general["))
+    (out_e, w_e, g_e, dots_e), (out_x, w_x, g_x, dots_x) = results["einsum"], results["elementwise"]
+    for a, b in zip(out_e, out_x):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-5, atol=1e-6)
+    for net in w_e:
+        for a, b in zip(w_e[net], w_x[net]):
+            np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-5, atol=1e-6)
+    flat_e, flat_x = jax.tree_util.tree_leaves(g_e), jax.tree_util.tree_leaves(g_x)
+    scale = max(float(jnp.max(jnp.abs(g))) for g in flat_e)
+    for a, b in zip(flat_e, flat_x):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-4, atol=1e-5 * scale)
+    # forward 2 products per block, backward 4 (2 per product): x 2 networks x num_layers
+    assert dots_e - dots_x == 6 * 2 * cfg.num_layers, (dots_e, dots_x)
+
+
 def _init_rule(name: str, fan_in: int | None, cfg) -> tuple[str, float]:
     """(distribution, bound / std / value) of a parameter by the reference's initialisation
     table: U(+-b), N(0, std) or a constant. `fan_in`: the input width of the parameter's layer."""
