@@ -2,6 +2,7 @@
 
     python experiments/profile_trace.py --robots DIR [--iterations 2] [--json F] [--trace-dir D] \
         [-- TRAINER FLAGS ...]      # e.g. -- --model.matmul-dtype bfloat16 --envs 4096
+    python experiments/profile_trace.py --summarise D [--json F]   # a kept trace, elsewhere
 
 The program is the trainer's own: the flags after ``--`` are parsed by `mmjax.train` (preset
 ``default`` unless given), the env and the jitted iteration are built as the trainer builds them,
@@ -297,16 +298,61 @@ def table(summary: dict, wall_ms: float, busy_ms: float) -> str:
     return "\n".join(lines)
 
 
+def report(trace_dir: str, meta: dict, json_path: str | None = None) -> dict:
+    """Summarise the trace kept in `trace_dir` (its newest .xplane.pb and the program's HLO text,
+    `program.hlo.txt`, which the tracing run writes first): the table, the top instructions and,
+    with `json_path`, the JSON. `meta`: what the tracing run measured (`meta.json` there)."""
+    text = (Path(trace_dir) / "program.hlo.txt").read_text()
+    hlo = hlo_instructions(text)
+    module = re.search(r"HloModule\s+([\w.\-]+)", text).group(1)
+    xplanes = sorted(glob.glob(f"{trace_dir}/**/*.xplane.pb", recursive=True), key=os.path.getmtime)
+    if not xplanes:
+        raise SystemExit(f"no .xplane.pb under {trace_dir}")
+    t = time.perf_counter()
+    events = device_events(xplanes[-1], module)
+    print(f"{len(events)} device events of {module} read in {time.perf_counter() - t:.1f} s "
+          f"({os.path.getsize(xplanes[-1]) / 2**20:.0f} MiB trace)", flush=True)
+    if not events:
+        print(f"no device events of {module} in the trace {xplanes[-1]} (is CUPTI available?)", flush=True)
+    walls = meta["walls_s"]
+    summary = summarise(events, hlo, len(walls))
+    wall_ms = 1e3 * sum(walls) / len(walls)
+    busy_ms = busy_ns(events) / 1e6 / len(walls)
+    print(table(summary, wall_ms, busy_ms))
+    print("\ntop instructions (ms per iteration):")
+    for r in summary["top"][:15]:
+        print(f"  {r['ms']:9.2f}  {r['phase']:8} {r['category']:34} {r['op']}")
+    samples, untraced_s = meta["samples"], meta["untraced_s"]
+    print(f"\n{samples / untraced_s:,.0f} env steps/s untraced (one call), "
+          f"{samples / (wall_ms / 1e3):,.0f} in the traced calls")
+    if json_path:
+        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
+        Path(json_path).write_text(json.dumps(dict(
+            label=meta["label"], device=meta["device"], jax=meta["jax"], date=meta["date"], flags=meta["flags"],
+            compile_s=meta["compile_s"], wall_ms=wall_ms, untraced_ms=1e3 * untraced_s, busy_ms=busy_ms,
+            events=len(events), **summary), indent=2))
+    return summary
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--robots", required=True)
+    p.add_argument("--robots", default=None, help="training robots (required unless --summarise)")
     p.add_argument("--iterations", type=int, default=1, help="traced warm iterations")
     p.add_argument("--watchdog", type=float, default=240.0, help="print the Python stacks every this-many seconds")
     p.add_argument("--trace-dir", default=None, help="keep the raw trace here (default: a temporary folder)")
+    p.add_argument("--summarise", metavar="DIR", default=None,
+                   help="summarise the trace an earlier run kept with --trace-dir DIR, without running")
     p.add_argument("--json", default=None)
     p.add_argument("--label", default="")
     args, trainer_flags = p.parse_known_args(argv)
     trainer_flags = [a for a in trainer_flags if a != "--"]
+    if args.summarise:
+        meta_file = Path(args.summarise) / "meta.json"
+        if not meta_file.is_file():
+            p.error(f"{meta_file} not found: --summarise needs a folder written by --trace-dir")
+        return report(args.summarise, json.loads(meta_file.read_text()), args.json)
+    if args.robots is None:
+        p.error("--robots is required (or --summarise DIR)")
 
     from mmjax.model import ActorCritic
     from mmjax.rollout import make_iteration
@@ -329,10 +375,15 @@ def main(argv=None):
     lowered = jax.jit(iteration).lower(carry)
     compiled = lowered.compile()
     compile_s = time.perf_counter() - t0
-    hlo = hlo_instructions(compiled.as_text())
-    module = re.search(r"HloModule\s+([\w.\-]+)", compiled.as_text()).group(1)
-    print(f"compiled in {compile_s:.1f} s; module {module}, {len(hlo)} HLO instructions", flush=True)
+    text = compiled.as_text()
+    module = re.search(r"HloModule\s+([\w.\-]+)", text).group(1)
+    print(f"compiled in {compile_s:.1f} s; module {module}, {len(hlo_instructions(text))} HLO instructions",
+          flush=True)
     trace_dir = args.trace_dir or tempfile.mkdtemp(prefix="mmjax_trace_")
+    # Everything the summary needs is kept beside the trace, so a run cut off while reading it
+    # can be summarised later, elsewhere (--summarise).
+    Path(trace_dir).mkdir(parents=True, exist_ok=True)
+    (Path(trace_dir) / "program.hlo.txt").write_text(text)
     walls = []
     # If a stage hangs (a call that never ended on a GPU once, cause unknown), the Python stacks
     # are printed every --watchdog seconds, so the log says where.
@@ -352,30 +403,12 @@ def main(argv=None):
                 walls.append(time.perf_counter() - t1)
             print(f"traced calls {', '.join(f'{w:.2f}' for w in walls)} s; writing the trace", flush=True)
         print(f"trace written {time.perf_counter() - t:.1f} s after it started", flush=True)
-    xplanes = sorted(glob.glob(f"{trace_dir}/**/*.xplane.pb", recursive=True), key=os.path.getmtime)
-    t = time.perf_counter()
-    events = device_events(xplanes[-1], module)
-    print(f"{len(events)} device events of {module} read in {time.perf_counter() - t:.1f} s "
-          f"({os.path.getsize(xplanes[-1]) / 2**20:.0f} MiB trace)", flush=True)
+    meta = dict(label=args.label, device=jax.devices()[0].device_kind, jax=jax.__version__,
+                date=str(datetime.date.today()), flags=trainer_flags, compile_s=compile_s, walls_s=walls,
+                untraced_s=untraced_s, samples=cfg.ppo.num_envs * cfg.ppo.rollout_steps)
+    (Path(trace_dir) / "meta.json").write_text(json.dumps(meta, indent=2))
+    summary = report(trace_dir, meta, args.json)
     faulthandler.cancel_dump_traceback_later()
-    if not events:
-        print(f"no device events of {module} in the trace {xplanes[-1]} (is CUPTI available?)", flush=True)
-    summary = summarise(events, hlo, args.iterations)
-    wall_ms = 1e3 * sum(walls) / len(walls)
-    busy_ms = busy_ns(events) / 1e6 / args.iterations
-    print(table(summary, wall_ms, busy_ms))
-    print("\ntop instructions (ms per iteration):")
-    for r in summary["top"][:15]:
-        print(f"  {r['ms']:9.2f}  {r['phase']:8} {r['category']:34} {r['op']}")
-    samples = cfg.ppo.num_envs * cfg.ppo.rollout_steps
-    print(f"\n{samples / untraced_s:,.0f} env steps/s untraced (one call), "
-          f"{samples / (wall_ms / 1e3):,.0f} in the traced calls")
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(dict(
-            label=args.label, device=jax.devices()[0].device_kind, jax=jax.__version__,
-            date=str(datetime.date.today()), flags=trainer_flags, compile_s=compile_s, wall_ms=wall_ms, untraced_ms=1e3 * untraced_s,
-            busy_ms=busy_ms, events=len(events), **summary), indent=2))
     return summary
 
 

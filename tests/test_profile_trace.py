@@ -2,6 +2,7 @@
 event put in the trainer's phase and the op category its HLO metadata names."""
 
 import glob
+import json
 import re
 
 import jax
@@ -68,3 +69,10 @@ def test_a_real_trace_is_summarised_by_phase_and_category(profile_trace, tmp_pat
     busy = profile_trace.busy_ns(events) / 1e6
     assert 0 < busy <= total + 1e-9
     assert "| **sum of kernels** |" in profile_trace.table(summary, wall_ms=busy, busy_ms=busy / 2)
+    # the same summary later, from what a tracing run keeps beside its trace (--summarise)
+    (tmp_path / "program.hlo.txt").write_text(text)
+    meta = dict(label="", device="cpu", jax=jax.__version__, date="", flags=[], compile_s=0.0,
+                walls_s=[busy / 2e3, busy / 2e3], untraced_s=busy / 2e3, samples=1)
+    (tmp_path / "meta.json").write_text(json.dumps(meta))
+    profile_trace.main(["--summarise", str(tmp_path), "--json", str(tmp_path / "s.json")])
+    assert json.loads((tmp_path / "s.json").read_text())["rows"] == summary["rows"]
