@@ -305,6 +305,7 @@ def report(trace_dir: str, meta: dict, json_path: str | None = None) -> dict:
     text = (Path(trace_dir) / "program.hlo.txt").read_text()
     hlo = hlo_instructions(text)
     module = re.search(r"HloModule\s+([\w.\-]+)", text).group(1)
+    print(f"module {module}: {len(hlo)} HLO instructions", flush=True)
     xplanes = sorted(glob.glob(f"{trace_dir}/**/*.xplane.pb", recursive=True), key=os.path.getmtime)
     if not xplanes:
         raise SystemExit(f"no .xplane.pb under {trace_dir}")
@@ -377,8 +378,7 @@ def main(argv=None):
     compile_s = time.perf_counter() - t0
     text = compiled.as_text()
     module = re.search(r"HloModule\s+([\w.\-]+)", text).group(1)
-    print(f"compiled in {compile_s:.1f} s; module {module}, {len(hlo_instructions(text))} HLO instructions",
-          flush=True)
+    print(f"compiled in {compile_s:.1f} s; module {module}", flush=True)
     trace_dir = args.trace_dir or tempfile.mkdtemp(prefix="mmjax_trace_")
     # Everything the summary needs is kept beside the trace, so a run cut off while reading it
     # can be summarised later, elsewhere (--summarise).

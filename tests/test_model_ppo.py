@@ -351,7 +351,8 @@ def test_elementwise_attention_is_the_einsum_attention():
     """`attention_impl = "elementwise"` computes the same network as the einsum attention:
     outputs, attention weights and every parameter's gradient agree to float32 rounding (with
     padding tokens and dropout masks), and its attention really has no matrix products left
-    (the einsum network's gradient program has 2 per block and network more)."""
+    (the einsum network's gradient program has 6 per block and network more: 2 forward, 4
+    backward)."""
     cfg = dataclasses.replace(SMALL, num_layers=1, embed_dropout=0.1, encoder_dropout=0.1)
     tokens, mask, _ = _tokens_and_masks(cfg, jax.random.key(1), real_tokens=tuple(range(1, 7)) * 4)
     params = init_params(ActorCritic(cfg), jax.random.key(0))
