@@ -1,7 +1,7 @@
 """The model side of an iteration alone: is the Transformer's PPO step bound by its matmuls?
 
     python experiments/bench_model.py [--batch 5120] [--rollout-batch 2048] [--steps 16] \
-        [--variants highest default bf16 bf16act nodrop elemattn]
+        [--variants highest default bf16 bf16act nodrop elemattn fusedffn fusedffn_bf16act]
 
 Times, on random tokens of the default config's shapes (12 tokens of 52 features, some padded),
 (a) ``forward``: actor + critic on a rollout batch, the policy call of one env step, and
@@ -14,7 +14,9 @@ Ampere and later float32 matmuls may run as TF32 on tensor cores), ``bf16``
 bf16 activations off the residual stream (`ModelConfig.activation_dtype`), ``nodrop`` default precision
 without the embedding dropout (what its per-sample masks cost), ``elemattn`` default precision
 with the attention's per-head products as fused broadcast-multiply-sums
-(`ModelConfig.attention_impl = "elementwise"`). FLOPs are XLA's
+(`ModelConfig.attention_impl = "elementwise"`), ``fusedffn`` default precision with the
+feed-forward layers as `mmjax.ffn`'s kernels (`ModelConfig.ffn_impl = "fused"`),
+``fusedffn_bf16act`` that with bf16act. FLOPs are XLA's
 `cost_analysis()` of each compiled program; the rate is FLOPs / median seconds.
 
 If the rate at ``default`` is far below the card's TF32 / float32 peak and ``bf16`` gains
@@ -41,7 +43,7 @@ from mmjax import config as C  # noqa: E402
 from mmjax.model import ActorCritic, ModelSpec, apply_model, init_params  # noqa: E402
 from profile_iteration import _dtypes, median_call_s  # noqa: E402
 
-VARIANTS = ("highest", "default", "bf16", "bf16act", "nodrop", "elemattn")
+VARIANTS = ("highest", "default", "bf16", "bf16act", "nodrop", "elemattn", "fusedffn", "fusedffn_bf16act")
 
 
 def model_config(variant: str, base: ModelSpec) -> ModelSpec:
@@ -51,6 +53,10 @@ def model_config(variant: str, base: ModelSpec) -> ModelSpec:
         return dataclasses.replace(base, embed_dropout=0.0)
     if variant == "elemattn":
         return dataclasses.replace(base, attention_impl="elementwise")
+    if variant == "fusedffn":
+        return dataclasses.replace(base, ffn_impl="fused")
+    if variant == "fusedffn_bf16act":
+        return dataclasses.replace(base, ffn_impl="fused", **_dtypes("bfloat16act"))
     if variant in ("highest", "default"):
         return base
     raise ValueError(f"unknown variant {variant!r}; choose from {VARIANTS}")
@@ -145,7 +151,12 @@ def main():
         with jax.default_matmul_precision(precision):
             for piece, (fn, fn_args, steps, one_step) in programs(
                     cfg, args.batch, args.rollout_batch, args.steps).items():
-                compiled, compile_s, seconds = time_program(fn, fn_args, args.repeats)
+                try:
+                    compiled, compile_s, seconds = time_program(fn, fn_args, args.repeats)
+                except Exception as e:  # a variant the backend cannot build must not end the run
+                    print(f"{variant:<9} {piece:<8} failed: {type(e).__name__}: {str(e)[:300]}", flush=True)
+                    rows.append(dict(variant=variant, piece=piece, error=f"{type(e).__name__}: {e}"[:2000]))
+                    continue
                 flops = flops_of(compiled if one_step is None else compile_program(one_step, fn_args))
                 per_step = seconds / steps
                 samples = fn_args[1].shape[0]

@@ -82,6 +82,12 @@ class ModelConfig:
     XLA fuses into one kernel each). In float32 the same attention up to summation order (einsum
     rounds the weights to bfloat16 under bfloat16 activations, elementwise keeps them float32); a
     speed option."""
+    ffn_impl: Literal["xla", "fused"] = "xla"
+    """How each encoder block's feed-forward layers (d_model -> ffn_dim -> d_model, ReLU) run:
+    xla (two dense layers) or fused (`mmjax.ffn`: kernels that keep the ffn_dim-wide hidden layer
+    on chip and recompute it in the backward pass). The same layers and parameters, equal up to
+    summation order; a GPU speed option (other backends interpret the kernels, slowly). Needs
+    encoder_dropout 0 (the default) and power-of-two widths of at least 16."""
 
     # ---- Baselines and ablations of the paper, all trained by the same PPO loop. The table of
     # paper names -> flags is `VARIANTS` below; docs in `mmjax/model.py`.

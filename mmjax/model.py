@@ -48,6 +48,7 @@ import numpy as np
 
 from mmjax.config import ModelConfig
 from mmjax.envs.observations import HFIELD_DIM, TOKEN_DIM, TOKEN_SLICES
+from mmjax.ffn import fused_ffn
 
 LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
@@ -95,11 +96,15 @@ class TorchLinear(nn.Module):
     out_dtype: str = "float32"
 
     @nn.compact
-    def __call__(self, x):
-        fan_in = x.shape[-1]
+    def weights(self, fan_in: int):
+        """(kernel (fan_in, features), bias (features,)), for kernels that do the product."""
         default = uniform_init(1.0 / math.sqrt(fan_in))
         kernel = self.param("kernel", self.kernel_init or default, (fan_in, self.features))
         bias = self.param("bias", self.bias_init or default, (self.features,))
+        return kernel, bias
+
+    def __call__(self, x):
+        kernel, bias = self.weights(x.shape[-1])
         out = jnp.dtype(self.out_dtype)
         dt = jnp.bfloat16 if out == jnp.bfloat16 else jnp.dtype(self.matmul_dtype)
         y = jnp.matmul(x.astype(dt), kernel.astype(dt), preferred_element_type=out)
@@ -195,7 +200,13 @@ class EncoderBlock(nn.Module):
         )
         h = h + drop(y, "dropout1").astype(h.dtype)
         y = nn.LayerNorm(epsilon=cfg.layer_norm_eps, dtype=act, name="norm2")(h)
-        y = linear(cfg.d_model, "linear2")(drop(nn.relu(linear(cfg.ffn_dim, "linear1")(y)), "dropout"))
+        if cfg.ffn_impl == "fused":  # the same layers' parameters, the hidden layer kept on chip
+            w1, b1 = linear(cfg.ffn_dim, "linear1").weights(cfg.d_model)
+            w2, b2 = linear(cfg.d_model, "linear2").weights(cfg.ffn_dim)
+            operands = "bfloat16" if act == "bfloat16" else cfg.matmul_dtype
+            y = fused_ffn(y, w1, b1, w2, b2, operands)
+        else:
+            y = linear(cfg.d_model, "linear2")(drop(nn.relu(linear(cfg.ffn_dim, "linear1")(y)), "dropout"))
         return h + drop(y, "dropout2").astype(h.dtype)
 
 

@@ -86,6 +86,7 @@ from mmjax.config import (
     save_json,
 )
 from mmjax.errors import UserError, reports_user_errors
+from mmjax.ffn import size_problems as ffn_size_problems
 from mmjax.files import write_json
 from mmjax.finetune import freeze_problems, source_config
 from mmjax.loop import sync, train
@@ -252,6 +253,10 @@ def validate(cfg: Config) -> None:
         problems.append(f"--robots {t.robots}: no such folder")
     if not 0 < cfg.balance.ema_alpha <= 1:
         problems.append(f"--balance.ema-alpha must be in (0, 1] (got {cfg.balance.ema_alpha})")
+    if m.ffn_impl == "fused":
+        if m.encoder_dropout > 0:
+            problems.append("--model.ffn-impl fused has no dropout inside the block: it needs --model.encoder-dropout 0")
+        problems += [f"--model.ffn-impl fused: {msg}" for msg in ffn_size_problems(m.d_model, m.ffn_dim)]
     if any(w < 1 for w in m.mlp_dims):
         problems.append(f"--model.mlp-dims must be positive widths (got {m.mlp_dims})")
     problems += cfg.env.problems()

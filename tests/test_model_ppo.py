@@ -383,6 +383,46 @@ def test_elementwise_attention_is_the_einsum_attention():
     assert dots_e - dots_x == 6 * 2 * cfg.num_layers, (dots_e, dots_x)
 
 
+def test_fused_ffn_is_the_xla_ffn():
+    """`ffn_impl = "fused"` (`mmjax.ffn`'s kernels, run by Pallas's interpreter on the CPU) is
+    the same network as the two dense layers: the same parameters, outputs and every
+    parameter's gradient to float32 rounding (padding tokens, embedding dropout, a token count
+    that is not a whole number of kernel tiles), and its gradient program really holds no
+    (batch, tokens, ffn_dim) tensor where the XLA block's holds them, forward and backward.
+    With bfloat16 activations both stay within bf16 rounding of the float32 network."""
+    cfg = dataclasses.replace(SMALL, embed_dropout=0.1)
+    tokens, mask, _ = _tokens_and_masks(cfg, jax.random.key(1), real_tokens=tuple(range(1, 7)) * 4)
+    batch = tokens.shape[0]
+    keys = jax.random.split(jax.random.key(3), batch)
+    wide = f"[{batch},{cfg.max_limbs},{cfg.ffn_dim}]"
+    results = {}
+    for impl in ("xla", "fused"):
+        model = ActorCritic(dataclasses.replace(cfg, ffn_impl=impl))
+        params = init_params(model, jax.random.key(0))
+
+        def loss(p):
+            mean, _, value = apply_model(model, p, tokens, mask, None, keys)
+            return jnp.sum(mean * jnp.arange(mean.shape[-1])) + jnp.sum(value)
+
+        grad_jaxpr = str(jax.make_jaxpr(jax.grad(loss))(params))
+        outputs = apply_model(model, params, tokens, mask, None, keys)
+        results[impl] = (params, outputs, jax.grad(loss)(params), grad_jaxpr.count(wide))
+    (p_x, out_x, g_x, wide_x), (p_f, out_f, g_f, wide_f) = results["xla"], results["fused"]
+    assert jax.tree_util.tree_structure(p_x) == jax.tree_util.tree_structure(p_f)
+    for a, b in zip(jax.tree_util.tree_leaves(p_x), jax.tree_util.tree_leaves(p_f)):
+        np.testing.assert_array_equal(np.asarray(b), np.asarray(a))
+    for a, b in zip(out_x, out_f):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-5, atol=1e-6)
+    flat_x, flat_f = jax.tree_util.tree_leaves(g_x), jax.tree_util.tree_leaves(g_f)
+    scale = max(float(jnp.max(jnp.abs(g))) for g in flat_x)
+    for a, b in zip(flat_x, flat_f):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-4, atol=1e-5 * scale)
+    assert wide_x > 0 and wide_f == 0, (wide_x, wide_f)
+    bf16 = apply_model(ActorCritic(dataclasses.replace(cfg, ffn_impl="fused", activation_dtype="bfloat16")),
+                       p_f, tokens, mask)
+    _assert_within_bf16_rounding(bf16, apply_model(ActorCritic(cfg), p_x, tokens, mask), mask)
+
+
 def _init_rule(name: str, fan_in: int | None, cfg) -> tuple[str, float]:
     """(distribution, bound / std / value) of a parameter by the reference's initialisation
     table: U(+-b), N(0, std) or a constant. `fan_in`: the input width of the parameter's layer."""
