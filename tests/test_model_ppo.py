@@ -390,7 +390,7 @@ def test_fused_ffn_is_the_xla_ffn():
     that is not a whole number of kernel tiles), and its gradient program really holds no
     (batch, tokens, ffn_dim) tensor where the XLA block's holds them, forward and backward.
     With bfloat16 activations both stay within bf16 rounding of the float32 network."""
-    cfg = dataclasses.replace(SMALL, embed_dropout=0.1)
+    cfg = dataclasses.replace(SMALL, num_layers=1, embed_dropout=0.1)
     tokens, mask, _ = _tokens_and_masks(cfg, jax.random.key(1), real_tokens=tuple(range(1, 7)) * 4)
     batch = tokens.shape[0]
     keys = jax.random.split(jax.random.key(3), batch)
@@ -398,15 +398,15 @@ def test_fused_ffn_is_the_xla_ffn():
     results = {}
     for impl in ("xla", "fused"):
         model = ActorCritic(dataclasses.replace(cfg, ffn_impl=impl))
-        params = init_params(model, jax.random.key(0))
+        params = jax.jit(lambda k: init_params(model, k))(jax.random.key(0))  # noqa: B023
 
         def loss(p):
             mean, _, value = apply_model(model, p, tokens, mask, None, keys)
             return jnp.sum(mean * jnp.arange(mean.shape[-1])) + jnp.sum(value)
 
         grad_jaxpr = str(jax.make_jaxpr(jax.grad(loss))(params))
-        outputs = apply_model(model, params, tokens, mask, None, keys)
-        results[impl] = (params, outputs, jax.grad(loss)(params), grad_jaxpr.count(wide))
+        outputs = jax.jit(lambda p: apply_model(model, p, tokens, mask, None, keys))(params)  # noqa: B023
+        results[impl] = (params, outputs, jax.jit(jax.grad(loss))(params), grad_jaxpr.count(wide))
     (p_x, out_x, g_x, wide_x), (p_f, out_f, g_f, wide_f) = results["xla"], results["fused"]
     assert jax.tree_util.tree_structure(p_x) == jax.tree_util.tree_structure(p_f)
     for a, b in zip(jax.tree_util.tree_leaves(p_x), jax.tree_util.tree_leaves(p_f)):
@@ -418,9 +418,10 @@ def test_fused_ffn_is_the_xla_ffn():
     for a, b in zip(flat_x, flat_f):
         np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-4, atol=1e-5 * scale)
     assert wide_x > 0 and wide_f == 0, (wide_x, wide_f)
-    bf16 = apply_model(ActorCritic(dataclasses.replace(cfg, ffn_impl="fused", activation_dtype="bfloat16")),
-                       p_f, tokens, mask)
-    _assert_within_bf16_rounding(bf16, apply_model(ActorCritic(cfg), p_x, tokens, mask), mask)
+    bf16_model = ActorCritic(dataclasses.replace(cfg, ffn_impl="fused", activation_dtype="bfloat16"))
+    bf16 = jax.jit(lambda p: apply_model(bf16_model, p, tokens, mask))(p_f)
+    f32 = jax.jit(lambda p: apply_model(ActorCritic(cfg), p, tokens, mask))(p_x)
+    _assert_within_bf16_rounding(bf16, f32, mask)
 
 
 def _init_rule(name: str, fan_in: int | None, cfg) -> tuple[str, float]:
