@@ -104,6 +104,31 @@ def programs(cfg: ModelSpec, batch: int, rollout_batch: int, steps: int):
     }
 
 
+def error_vs_dense_ffn(cfg: ModelSpec, batch: int = 512) -> float:
+    """Largest difference between a fused-FFN network's outputs (parameter gradients) and the
+    dense layers', relative to the largest output (gradient), at `highest` precision (TF32 would
+    hide a wrong kernel in its own rounding): the kernels checked on the card they are timed on."""
+    dense = dataclasses.replace(cfg, ffn_impl="xla", activation_dtype="float32", matmul_dtype="float32")
+    fused = dataclasses.replace(dense, ffn_impl="fused")
+    tokens, mask = random_inputs(cfg, batch, jax.random.key(5))
+    params = init_params(ActorCritic(dense), jax.random.key(0))
+
+    def outputs_and_grads(c):
+        model = ActorCritic(c)
+        fn = lambda p: apply_model(model, p, tokens, mask)  # noqa: E731
+        loss = lambda p: sum(jnp.sum(jnp.sin(x)) for x in jax.tree_util.tree_leaves(fn(p)))  # noqa: E731
+        return jax.jit(lambda p: (fn(p), jax.grad(loss)(p)))(params)
+
+    with jax.default_matmul_precision("highest"):
+        a, b = outputs_and_grads(dense), outputs_and_grads(fused)
+    errors = []
+    for x, y in zip(a, b):  # outputs, then gradients
+        xs, ys = jax.tree_util.tree_leaves(x), jax.tree_util.tree_leaves(y)
+        scale = max(float(jnp.max(jnp.abs(v))) for v in xs)
+        errors.append(max(float(jnp.max(jnp.abs(u - v))) for u, v in zip(xs, ys)) / scale)
+    return max(errors)
+
+
 def compile_program(fn, args):
     return jax.jit(fn).lower(*args).compile()
 
@@ -148,6 +173,14 @@ def main():
     for variant in args.variants:
         cfg = model_config(variant, base)
         precision = "highest" if variant == "highest" else None
+        if cfg.ffn_impl == "fused":
+            try:
+                error = error_vs_dense_ffn(cfg)
+                print(f"{variant:<9} fused FFN vs dense layers, highest precision: max relative error {error:.2e}",
+                      flush=True)
+                rows.append(dict(variant=variant, piece="check", max_relative_error=error))
+            except Exception as e:
+                print(f"{variant:<9} check failed: {type(e).__name__}: {str(e)[:300]}", flush=True)
         with jax.default_matmul_precision(precision):
             for piece, (fn, fn_args, steps, one_step) in programs(
                     cfg, args.batch, args.rollout_batch, args.steps).items():
