@@ -39,6 +39,7 @@ LAYERS: list[str] = [
     "mmjax.envs.__main__",
     "mmjax.checkpoint",
     "mmjax.metrics",
+    "mmjax.ffn",
     "mmjax.model",
     "mmjax.brax_env",
     "mmjax.ppo",
