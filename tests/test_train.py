@@ -128,6 +128,8 @@ def test_help_lists_the_options(capsys):
         (["--preset", "huge"], "--preset 'huge'"),
         (["--resume", "/no/such/run"], "no config.json"),
         (["--env.frame-skip", "0"], "--env.frame-skip must be >= 1 (got 0)"),
+        (["--model.ffn-impl", "fused", "--model.encoder-dropout", "0.1"], "it needs --model.encoder-dropout 0"),
+        (["--model.ffn-impl", "fused", "--model.ffn-dim", "1000"], "ffn_dim a power of two >= 16 (got 1000)"),
     ],
 )
 def test_bad_config_value_gives_clear_error(args, message, capsys):
