@@ -20,6 +20,7 @@ masks.
 from __future__ import annotations
 
 import functools
+import math
 
 import jax
 import jax.numpy as jnp
@@ -27,8 +28,11 @@ from jax import lax
 from jax.experimental import pallas as pl
 from jax.experimental.pallas import triton as pl_triton
 
-ROWS = 64  # tokens per program
-CHUNK = 64  # hidden units per inner step (at most)
+# Tiles sized so that a program's operands, double-buffered, stay well inside an H100's shared
+# memory in float32 (the largest case): ~130 KB of its 227.
+ROWS = 64  # tokens per program of the forward and input-gradient kernels
+WEIGHT_ROWS = 32  # tokens per inner step of the weight-gradient kernel
+CHUNK = 32  # hidden units per inner step (at most)
 SPLITS = 16  # row ranges of the weight-gradient kernel, partial sums added after it
 
 _F32 = jnp.float32
@@ -84,7 +88,7 @@ def _weight_grad_kernel(x_ref, dy_ref, w1_ref, b1_ref, w2_ref, dw1_ref, db1_ref,
     # program (c, s): hidden units [c*chunk, (c+1)*chunk) over the s-th range of rows
     c, split = pl.program_id(0), pl.program_id(1)
     d_model = x_ref.shape[1]
-    tiles = x_ref.shape[0] // (ROWS * SPLITS)
+    tiles = x_ref.shape[0] // (WEIGHT_ROWS * SPLITS)
     hidden = pl.ds(c * chunk, chunk)
     w1 = w1_ref[:, hidden].astype(dt)
     b1 = b1_ref[hidden][None, :]
@@ -92,7 +96,7 @@ def _weight_grad_kernel(x_ref, dy_ref, w1_ref, b1_ref, w2_ref, dw1_ref, db1_ref,
 
     def body(t, carry):
         dw1, db1, dw2 = carry
-        rows = pl.ds((split * tiles + t) * ROWS, ROWS)
+        rows = pl.ds((split * tiles + t) * WEIGHT_ROWS, WEIGHT_ROWS)
         x = x_ref[rows, :].astype(dt)
         dy = dy_ref[rows, :].astype(dt)
         pre = _dot(x, w1) + b1
@@ -129,8 +133,9 @@ def _pad_rows(a, rows: int):
 
 
 def _padded(n: int) -> int:
-    """Rows padded to whole tiles of every split (zero rows add nothing to the weight grads)."""
-    block = ROWS * SPLITS
+    """Rows padded to whole tiles of every kernel and split (zero rows add nothing to the
+    weight gradients)."""
+    block = math.lcm(ROWS, WEIGHT_ROWS * SPLITS)
     return -(-n // block) * block
 
 
@@ -180,7 +185,7 @@ def _fused_ffn_bwd(matmul_dtype, residuals, dy):
             jax.ShapeDtypeStruct((SPLITS, ffn_dim), _F32),
             jax.ShapeDtypeStruct((SPLITS * ffn_dim, d_model), _F32),
         ),
-        (ffn_dim // chunk, SPLITS), 8,
+        (ffn_dim // chunk, SPLITS), 4,
     )(xp, dyp, w1, b1, w2)
     dw1 = dw1.reshape(SPLITS, d_model, ffn_dim).sum(0).astype(w1.dtype)
     dw2 = dw2.reshape(SPLITS, ffn_dim, d_model).sum(0).astype(w2.dtype)
