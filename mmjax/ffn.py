@@ -5,12 +5,13 @@ Under XLA the block writes its (tokens, ffn_dim) hidden activations to memory in
 pass, keeps them for the backward pass and reads and writes several more tensors of that size
 there; at the default sizes (128 -> 1024 -> 128) those tensors are most of the bytes a gradient
 step moves. Here the forward kernel walks the hidden units in chunks, each chunk's activations
-living only in registers, and the backward pass recomputes them the same way (two kernels: one
+staying on chip, and the backward pass recomputes them the same way (two kernels: one
 for the input's gradient, one for the weights'), so the block costs half again its matrix
 products and almost none of its memory traffic.
 
-The kernels are Pallas programs for the GPU (Triton); on other backends the same programs run
-in Pallas's interpreter (exact, slow: for tests). Inputs are float32 or bfloat16; the products
+The kernels are Pallas programs for the GPU on Pallas's Triton backend (JAX 0.11 deprecates it
+in favour of Mosaic GPU; it is there in every JAX this project supports); on other backends the
+same programs run in Pallas's interpreter (exact, slow: for tests). Inputs are float32 or bfloat16; the products
 run in `matmul_dtype` with float32 accumulation, at JAX's default precision (TF32 for float32 on
 NVIDIA GPUs, like the XLA block's), so the result equals the XLA block's up to the order of
 summation. No dropout inside the block (the encoder's default): it would need the hidden layer's
