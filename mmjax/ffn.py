@@ -45,8 +45,13 @@ def _dot(a, b, dims=(((1,), (0,)), ((), ()))):
     return lax.dot_general(a, b, dims, preferred_element_type=_F32)
 
 
+def _use_triton() -> bool:
+    """Compile the kernels for the GPU (else Pallas interprets them)."""
+    return jax.default_backend() == "gpu"
+
+
 def _call(kernel, out_shape, grid, num_warps):
-    interpret = jax.default_backend() != "gpu"
+    interpret = not _use_triton()
     return pl.pallas_call(
         kernel,
         out_shape=out_shape,

@@ -424,6 +424,19 @@ def test_fused_ffn_is_the_xla_ffn():
     _assert_within_bf16_rounding(bf16, f32, mask)
 
 
+def test_fused_ffn_lowers_to_triton_kernels(monkeypatch):
+    """The fused block is within what Pallas's Triton backend can express, checked without a
+    GPU: its value and gradient at the default sizes, exported for CUDA, call exactly the three
+    Triton kernels (float32 and bfloat16 operands). Compiling them to PTX is the GPU's part."""
+    script = load_script("lower_fused_ffn")
+    monkeypatch.setattr(script.ffn, "_use_triton", lambda: True)
+    if script.gpu_info is not None:
+        info = script.gpu_info.get_gpu_info_from_version(script.gpu_info.GpuVersion.H100)
+        monkeypatch.setattr(script.gpu_info, "get_gpu_info", lambda: info)
+    for dt in ("float32", "bfloat16"):
+        assert script.triton_kernels(dt) == ["_forward_kernel", "_input_grad_kernel", "_weight_grad_kernel"], dt
+
+
 def _init_rule(name: str, fan_in: int | None, cfg) -> tuple[str, float]:
     """(distribution, bound / std / value) of a parameter by the reference's initialisation
     table: U(+-b), N(0, std) or a constant. `fan_in`: the input width of the parameter's layer."""
