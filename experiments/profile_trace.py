@@ -191,6 +191,8 @@ def category_of(row: dict, kernel: str, name: str = "") -> str:
         return "optimizer"
     if "self_attn" in op_name or "SelfAttention" in op_name:
         return "attention"
+    if "mmjax/ffn.py" in source or (opcode == "custom-call" and "triton" in row.get("target", "").lower()):
+        return "ffn (fused kernels)"
     is_dot = opcode in ("dot", "convolution") or "dot" in inner or any(
         w in (row.get("target", "") + low) for w in ("gemm", "cublas", "cutlass", "xmma"))
     if is_dot:

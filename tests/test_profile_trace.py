@@ -30,6 +30,8 @@ def test_categories_from_metadata(profile_trace):
                     inner_opcodes={"dot", "add"}), "f") == "matmuls"
     assert cat(dict(opcode="fusion", op_name="jit(it)/update/actor/ln", source="/r/mmjax/model.py"),
                "f") == "model (other)"
+    assert cat(dict(opcode="custom-call", op_name="jit(it)/update/pallas_call", source="/r/mmjax/ffn.py",
+                    target="__gpu$xla.gpu.triton"), "_forward_kernel") == "ffn (fused kernels)"
     assert cat(dict(opcode="gather", op_name="jit(it)/update/take", source="/r/mmjax/ppo.py"), "g") == "gather/scatter"
     assert cat(dict(opcode="fusion", op_name="jit(it)/rollout/obs", source="/r/mmjax/envs/locomotion.py"),
                "f") == "env"
