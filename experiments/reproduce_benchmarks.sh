@@ -15,7 +15,8 @@
 #   scaling      env steps/s vs number of envs (1k-64k) and vs K robots (10, 100, 1000 generated)
 #   model        the model side alone: forward and gradient step at full f32 precision, JAX's
 #                default precision, bf16 operands, bf16 activations, no dropout, elementwise
-#                attention, with XLA's FLOPs and the achieved rate
+#                attention, the fused FFN kernels (checked against the dense layers first), with
+#                XLA's FLOPs and the achieved rate; and the fused kernels' Triton lowering
 #   profile      where an iteration's time goes (rollout / update / iteration, float32 vs
 #                bfloat16, PROFILE_SHAPES) and env-only steps/s of every task, one process each
 #   train        the default training run on the robots, TIME_MIN minutes
@@ -110,7 +111,9 @@ for section in "${sections[@]}"; do
       run scaling_k1000 $PY experiments/bench_env.py --robots "$OUT/generated_1000" --envs 16384 --steps 20 \
         --variants default --json "$OUT/scaling_k1000.json"
       run plot_scaling $PY experiments/plot_scaling.py "$OUT"/scaling_*.json --out "$OUT/scaling.png" ;;
-    model) run model $PY experiments/bench_model.py --json "$OUT/bench_model.json" ;;
+    model)
+      run lower_fused_ffn $PY experiments/lower_fused_ffn.py
+      run model $PY experiments/bench_model.py --json "$OUT/bench_model.json" ;;
     profile)
       # 17 programs (2 shapes x 2 dtypes x 4 pieces + tasks) did not finish compiling in one
       # 9-minute call on an H100: the training shape only, float32 against bfloat16
