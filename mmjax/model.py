@@ -201,6 +201,8 @@ class EncoderBlock(nn.Module):
         h = h + drop(y, "dropout1").astype(h.dtype)
         y = nn.LayerNorm(epsilon=cfg.layer_norm_eps, dtype=act, name="norm2")(h)
         if cfg.ffn_impl == "fused":  # the same layers' parameters, the hidden layer kept on chip
+            if cfg.encoder_dropout > 0:
+                raise ValueError("ffn_impl='fused' has no dropout inside the block: it needs encoder_dropout 0")
             w1, b1 = linear(cfg.ffn_dim, "linear1").weights(cfg.d_model)
             w2, b2 = linear(cfg.d_model, "linear2").weights(cfg.ffn_dim)
             operands = "bfloat16" if act == "bfloat16" else cfg.matmul_dtype
