@@ -30,14 +30,15 @@ from mmjax import ffn  # noqa: E402
 TRITON_CALL = "__gpu$xla.gpu.triton"
 
 
-def target(gpu: str) -> str:
+def target(gpu: str, patch=setattr) -> str:
     """Make Pallas lower the kernels with Triton for `gpu` (a `gpu_info.GpuVersion` name; older
-    JAX needs no target) on any machine; returns the target's description."""
-    ffn._use_triton = lambda: True  # the Triton path, not the interpreter
+    JAX needs no target) on any machine, through `patch(object, name, value)` (a test passes
+    its monkeypatch's, which undoes it); returns the target's description."""
+    patch(ffn, "_use_triton", lambda: True)  # the Triton path, not the interpreter
     if gpu_info is None:
         return gpu
     info = gpu_info.get_gpu_info_from_version(gpu_info.GpuVersion[gpu])
-    gpu_info.get_gpu_info = lambda: info  # the GPU Pallas lowers for (no runtime here)
+    patch(gpu_info, "get_gpu_info", lambda: info)  # the GPU Pallas lowers for (no runtime here)
     return f"{gpu}, sm {info.arch_name}"
 
 

@@ -134,15 +134,13 @@ def size_problems(d_model: int, ffn_dim: int) -> list[str]:
     ]
 
 
-def _pad_rows(a, rows: int):
-    return jnp.pad(a, ((0, rows - a.shape[0]), (0, 0)))
-
-
-def _padded(n: int) -> int:
-    """Rows padded to whole tiles of every kernel and split (zero rows add nothing to the
-    weight gradients)."""
+def _padded_rows(a):
+    """(a as (rows, last axis) padded with zero rows to whole tiles of every kernel and split,
+    the rows a had). Zero rows add nothing to the weight gradients."""
+    a2 = a.reshape(-1, a.shape[-1])
     block = math.lcm(ROWS, WEIGHT_ROWS * SPLITS)
-    return -(-n // block) * block
+    rows = -(-a2.shape[0] // block) * block
+    return jnp.pad(a2, ((0, rows - a2.shape[0]), (0, 0))), a2.shape[0]
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(5,))
@@ -155,31 +153,24 @@ def _forward(x, w1, b1, w2, b2, matmul_dtype):
     d_model, ffn_dim = w1.shape
     if problems := size_problems(d_model, ffn_dim):
         raise ValueError(problems[0])
-    lead = x.shape[:-1]
-    x2 = x.reshape(-1, d_model)
-    n = x2.shape[0]
-    rows = _padded(n)
+    xp, n = _padded_rows(x)
+    rows = xp.shape[0]
     kernel = functools.partial(_forward_kernel, chunk=_chunk(ffn_dim), dt=jnp.dtype(matmul_dtype))
-    y = _call(kernel, jax.ShapeDtypeStruct((rows, d_model), x.dtype), (rows // ROWS,), 4)(
-        _pad_rows(x2, rows), w1, b1, w2, b2
-    )
-    return y[:n].reshape(lead + (d_model,))
+    y = _call(kernel, jax.ShapeDtypeStruct((rows, d_model), x.dtype), (rows // ROWS,), 4)(xp, w1, b1, w2, b2)
+    return y[:n].reshape(x.shape)
 
 
 def _fused_ffn_fwd(x, w1, b1, w2, b2, matmul_dtype):
-    return _forward(x, w1, b1, w2, b2, matmul_dtype), (x, w1, b1, w2)
+    return _forward(x, w1, b1, w2, b2, matmul_dtype), (x, w1, b1, w2, b2)
 
 
 def _fused_ffn_bwd(matmul_dtype, residuals, dy):
-    x, w1, b1, w2 = residuals
+    x, w1, b1, w2, b2 = residuals
     d_model, ffn_dim = w1.shape
     dt = jnp.dtype(matmul_dtype)
     chunk = _chunk(ffn_dim)
-    x2 = x.reshape(-1, d_model)
-    dy2 = dy.reshape(-1, d_model)
-    n = x2.shape[0]
-    rows = _padded(n)
-    xp, dyp = _pad_rows(x2, rows), _pad_rows(dy2, rows)
+    (xp, n), (dyp, _) = _padded_rows(x), _padded_rows(dy)
+    rows = xp.shape[0]
     dx = _call(
         functools.partial(_input_grad_kernel, chunk=chunk, dt=dt),
         jax.ShapeDtypeStruct((rows, d_model), x.dtype), (rows // ROWS,), 4,
@@ -195,8 +186,8 @@ def _fused_ffn_bwd(matmul_dtype, residuals, dy):
     )(xp, dyp, w1, b1, w2)
     dw1 = dw1.reshape(SPLITS, d_model, ffn_dim).sum(0).astype(w1.dtype)
     dw2 = dw2.reshape(SPLITS, ffn_dim, d_model).sum(0).astype(w2.dtype)
-    db2 = jnp.sum(dy2.astype(_F32), axis=0)
-    return dx[:n].reshape(x.shape), dw1, db1.sum(0).astype(b1.dtype), dw2, db2.astype(w2.dtype)
+    db2 = jnp.sum(dyp.astype(_F32), axis=0)  # the zero rows add nothing
+    return dx[:n].reshape(x.shape), dw1, db1.sum(0).astype(b1.dtype), dw2, db2.astype(b2.dtype)
 
 
 fused_ffn.defvjp(_fused_ffn_fwd, _fused_ffn_bwd)

@@ -103,10 +103,15 @@ class TorchLinear(nn.Module):
         bias = self.param("bias", self.bias_init or default, (self.features,))
         return kernel, bias
 
+    @property
+    def operand_dtype(self) -> str:
+        """The product's operand dtype (bfloat16 whenever the output is)."""
+        return "bfloat16" if jnp.dtype(self.out_dtype) == jnp.bfloat16 else self.matmul_dtype
+
     def __call__(self, x):
         kernel, bias = self.weights(x.shape[-1])
         out = jnp.dtype(self.out_dtype)
-        dt = jnp.bfloat16 if out == jnp.bfloat16 else jnp.dtype(self.matmul_dtype)
+        dt = jnp.dtype(self.operand_dtype)
         y = jnp.matmul(x.astype(dt), kernel.astype(dt), preferred_element_type=out)
         return y + bias.astype(out)
 
@@ -203,10 +208,10 @@ class EncoderBlock(nn.Module):
         if cfg.ffn_impl == "fused":  # the same layers' parameters, the hidden layer kept on chip
             if cfg.encoder_dropout > 0:
                 raise ValueError("ffn_impl='fused' has no dropout inside the block: it needs encoder_dropout 0")
-            w1, b1 = linear(cfg.ffn_dim, "linear1").weights(cfg.d_model)
+            linear1 = linear(cfg.ffn_dim, "linear1")
+            w1, b1 = linear1.weights(cfg.d_model)
             w2, b2 = linear(cfg.d_model, "linear2").weights(cfg.ffn_dim)
-            operands = "bfloat16" if act == "bfloat16" else cfg.matmul_dtype
-            y = fused_ffn(y, w1, b1, w2, b2, operands)
+            y = fused_ffn(y, w1, b1, w2, b2, linear1.operand_dtype)
         else:
             y = linear(cfg.d_model, "linear2")(drop(nn.relu(linear(cfg.ffn_dim, "linear1")(y)), "dropout"))
         return h + drop(y, "dropout2").astype(h.dtype)

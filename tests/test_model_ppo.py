@@ -429,10 +429,7 @@ def test_fused_ffn_lowers_to_triton_kernels(monkeypatch):
     GPU: its value and gradient at the default sizes, exported for CUDA, call exactly the three
     Triton kernels (float32 and bfloat16 operands). Compiling them to PTX is the GPU's part."""
     script = load_script("lower_fused_ffn")
-    monkeypatch.setattr(script.ffn, "_use_triton", lambda: True)
-    if script.gpu_info is not None:
-        info = script.gpu_info.get_gpu_info_from_version(script.gpu_info.GpuVersion.H100)
-        monkeypatch.setattr(script.gpu_info, "get_gpu_info", lambda: info)
+    script.target("H100", monkeypatch.setattr)
     for dt in ("float32", "bfloat16"):
         assert script.triton_kernels(dt) == ["_forward_kernel", "_input_grad_kernel", "_weight_grad_kernel"], dt
 
