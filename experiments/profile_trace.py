@@ -32,6 +32,15 @@ and one category, first match wins:
 
 Times are summed kernel durations (ms per iteration); the device's busy time (the union of its
 events) against the wall time of a call gives the idle fraction (launch gaps, host work).
+
+On a GPU the traced process runs with XLA's command buffers off (``--xla_gpu_enable_command_buffer=``
+is added to XLA_FLAGS unless ``--keep-command-buffers``): kernels replayed from a CUDA graph lose
+the HLO instruction they came from in the trace, and with them on, the traced call of the
+trainer's iteration has not returned on the GPUs tried (BENCHMARKS.md). The iteration is then not
+quite the trainer's program (command buffers off slow the env), so the untraced call's wall time
+is reported with the XLA_FLAGS it ran under. Before the
+iteration, a small program is traced as a probe, so a profiler that does not work on the
+machine shows up in seconds.
 """
 
 from __future__ import annotations
@@ -52,6 +61,7 @@ from pathlib import Path
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 
 import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -327,21 +337,44 @@ def report(trace_dir: str, meta: dict, json_path: str | None = None) -> dict:
         print(f"  {r['ms']:9.2f}  {r['phase']:8} {r['category']:34} {r['op']}")
     samples, untraced_s = meta["samples"], meta["untraced_s"]
     print(f"\n{samples / untraced_s:,.0f} env steps/s untraced (one call), "
-          f"{samples / (wall_ms / 1e3):,.0f} in the traced calls")
+          f"{samples / (wall_ms / 1e3):,.0f} in the traced calls; XLA_FLAGS {meta.get('xla_flags', '')!r}")
     if json_path:
         Path(json_path).parent.mkdir(parents=True, exist_ok=True)
         Path(json_path).write_text(json.dumps(dict(
             label=meta["label"], device=meta["device"], jax=meta["jax"], date=meta["date"], flags=meta["flags"],
             compile_s=meta["compile_s"], wall_ms=wall_ms, untraced_ms=1e3 * untraced_s, busy_ms=busy_ms,
-            events=len(events), **summary), indent=2))
+            xla_flags=meta.get("xla_flags", ""), events=len(events), **summary), indent=2))
     return summary
+
+
+def _options():
+    """The profiler's options: device and XLA host events only (the Python tracer's events of
+    every Python call are not summarised)."""
+    options = jax.profiler.ProfileOptions()
+    options.python_tracer_level = 0
+    return options
+
+
+def probe(trace_dir: Path) -> float:
+    """Seconds to trace two calls of a small jitted program into ``trace_dir`` (the profiler
+    starting, recording and writing, on this machine)."""
+    f = jax.jit(lambda x: jnp.tanh(x @ x).sum())
+    x = jnp.ones((256, 256))
+    jax.block_until_ready(f(x))
+    t = time.perf_counter()
+    with jax.profiler.trace(str(trace_dir), profiler_options=_options()):
+        for _ in range(2):
+            jax.block_until_ready(f(x))
+    return time.perf_counter() - t
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--robots", default=None, help="training robots (required unless --summarise)")
     p.add_argument("--iterations", type=int, default=1, help="traced warm iterations")
-    p.add_argument("--watchdog", type=float, default=240.0, help="print the Python stacks every this-many seconds")
+    p.add_argument("--watchdog", type=float, default=60.0, help="print the Python stacks every this-many seconds")
+    p.add_argument("--keep-command-buffers", action="store_true",
+                   help="trace with XLA's GPU command buffers as the trainer runs (kernels lose their HLO names)")
     p.add_argument("--trace-dir", default=None, help="keep the raw trace here (default: a temporary folder)")
     p.add_argument("--summarise", metavar="DIR", default=None,
                    help="summarise the trace an earlier run kept with --trace-dir DIR, without running")
@@ -356,6 +389,9 @@ def main(argv=None):
         return report(args.summarise, json.loads(meta_file.read_text()), args.json)
     if args.robots is None:
         p.error("--robots is required (or --summarise DIR)")
+    if not args.keep_command_buffers and "--xla_gpu_enable_command_buffer" not in os.environ.get("XLA_FLAGS", ""):
+        # before anything runs in JAX: XLA reads XLA_FLAGS once, when its backend starts
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_gpu_enable_command_buffer=".strip()
 
     from mmjax.model import ActorCritic
     from mmjax.rollout import make_iteration
@@ -390,6 +426,9 @@ def main(argv=None):
     # If a stage hangs (a call that never ended on a GPU once, cause unknown), the Python stacks
     # are printed every --watchdog seconds, so the log says where.
     faulthandler.dump_traceback_later(args.watchdog, repeat=True)
+    print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}; profiler probe ...", end=" ", flush=True)
+    probe_s = probe(Path(trace_dir) / "probe")
+    print(f"traced a small program in {probe_s:.1f} s", flush=True)
     with timing_lock():  # alone on the device while traced (other benchmark processes wait)
         t = time.perf_counter()
         carry, _ = jax.block_until_ready(compiled(carry))  # warm-up
@@ -398,7 +437,7 @@ def main(argv=None):
         untraced_s = time.perf_counter() - t1
         print(f"warm-up call {t1 - t:.1f} s, untraced call {untraced_s:.2f} s; tracing {args.iterations}", flush=True)
         t = time.perf_counter()
-        with jax.profiler.trace(trace_dir):
+        with jax.profiler.trace(trace_dir, profiler_options=_options()):
             for _ in range(args.iterations):
                 t1 = time.perf_counter()
                 carry, _ = jax.block_until_ready(compiled(carry))
@@ -407,7 +446,8 @@ def main(argv=None):
         print(f"trace written {time.perf_counter() - t:.1f} s after it started", flush=True)
     meta = dict(label=args.label, device=jax.devices()[0].device_kind, jax=jax.__version__,
                 date=str(datetime.date.today()), flags=trainer_flags, compile_s=compile_s, walls_s=walls,
-                untraced_s=untraced_s, samples=cfg.ppo.num_envs * cfg.ppo.rollout_steps)
+                untraced_s=untraced_s, samples=cfg.ppo.num_envs * cfg.ppo.rollout_steps,
+                xla_flags=os.environ.get("XLA_FLAGS", ""))
     (Path(trace_dir) / "meta.json").write_text(json.dumps(meta, indent=2))
     summary = report(trace_dir, meta, args.json)
     faulthandler.cancel_dump_traceback_later()

@@ -295,7 +295,8 @@ class EnvConfig:
     'mmjax[warp]'``; float32, its kernels compiled by Warp on first use and cached on disk),
     checked against MuJoCo C by ``python -m mmjax.template check --backend warp``; flat terrain
     only (Warp shares one height field among all envs, where terrain tasks give every env its
-    own)."""
+    own). On a GPU it needs XLA's command buffers off, ``XLA_FLAGS=--xla_gpu_enable_command_buffer=``
+    set before the process starts (`mmjax.physics.check_backend` says so otherwise)."""
 
     renormalize_reset_quat: bool = True
     """The original adds the reset noise to the torso quaternion and does not renormalise it.

@@ -26,6 +26,8 @@ Backends (``prepare(..., backend=...)``, `batch_data` likewise; the env's
 from __future__ import annotations
 
 import contextlib
+import os
+import re
 
 import jax
 import jax.numpy as jnp
@@ -38,6 +40,10 @@ from mujoco.mjx._src.types import tree_path_to_attr_str
 from mmjax.errors import UserError
 from mmjax.template import PAIR_OFF_MARGIN, Template, static_differences
 
+# XLA records a GPU program's kernels as CUDA graphs ("command buffers"), and MJX's Warp calls
+# bring graphs of their own to nest in them; on an H100 (CUDA driver 13.0) the driver refused that
+# (CUDA_ERROR_NOT_SUPPORTED at the first step), and the same programs ran with the flag below.
+WARP_GPU_XLA_FLAG = "--xla_gpu_enable_command_buffer="
 RESET_NOISE = 0.005  # half-width of the uniform reset noise on every real qpos and qvel entry
 BACKENDS = ("jax", "warp")
 
@@ -96,6 +102,16 @@ def check_backend(backend: str, per_env_terrain: bool = False) -> None:
     if backend == "warp" and per_env_terrain:
         raise BackendError("physics backend 'warp' cannot step terrain tasks: Warp shares the height field's "
                            "elevation data among all envs (hfield_data is not per world); use 'jax'")
+    if backend == "warp" and jax.default_backend() == "gpu" and not command_buffers_off(os.environ.get("XLA_FLAGS", "")):
+        raise BackendError(f"physics backend 'warp' on a GPU needs XLA's command buffers off: start the process "
+                           f"with XLA_FLAGS={WARP_GPU_XLA_FLAG} (XLA reads it once, at start)")
+
+
+def command_buffers_off(xla_flags: str) -> bool:
+    """Whether ``xla_flags`` (XLA_FLAGS' text) switches every kind of XLA's GPU command buffer off:
+    its last ``--xla_gpu_enable_command_buffer`` has an empty value."""
+    values = re.findall(r"--xla_gpu_enable_command_buffer=(\S*)", xla_flags)
+    return bool(values) and values[-1].strip("'\"") == ""
 
 
 def _warp_model(template: Template) -> mjx.Model:

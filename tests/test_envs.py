@@ -492,6 +492,24 @@ def test_warp_backend_without_warp_is_a_one_line_error(ft, monkeypatch):
         make_env(ft[0].template, EnvConfig(physics_backend="warp"), "ft", 4)
 
 
+
+def test_warp_backend_on_a_gpu_needs_command_buffers_off(monkeypatch):
+    """On a GPU with XLA's command buffers on, Warp's first step fails deep in CUDA; the backend
+    check says so first, in one line, with the flag that makes it run."""
+    from mmjax.errors import UserError
+
+    monkeypatch.setattr(physics.mjx_warp, "WARP_INSTALLED", True)
+    monkeypatch.setattr(physics.jax, "default_backend", lambda: "gpu")
+    for flags in ["", "--xla_gpu_enable_command_buffer=FUSION", "--xla_gpu_enable_command_buffer= --xla_gpu_enable_command_buffer=CUSTOM_CALL"]:
+        monkeypatch.setenv("XLA_FLAGS", flags)
+        with pytest.raises(UserError, match=r"^physics backend 'warp' on a GPU needs XLA's command buffers off: "
+                                            r"start the process with XLA_FLAGS=--xla_gpu_enable_command_buffer= "):
+            physics.check_backend("warp")
+    for flags in ["--xla_gpu_enable_command_buffer=", "--xla_foo=1 --xla_gpu_enable_command_buffer= --xla_bar=2"]:
+        monkeypatch.setenv("XLA_FLAGS", flags)
+        physics.check_backend("warp")
+    physics.check_backend("jax")  # the JAX backend keeps XLA's command buffers
+
 def test_rollout_command_bad_arguments(tmp_path):
     from mmjax.envs.__main__ import main
 
