@@ -30,6 +30,9 @@
 #                to resume them)
 #   checkpoint   the default run's carry in memory, part by part, and its Orbax checkpoint on disk
 #                after 20 env steps: what a resume on another machine moves (CPU, minutes)
+#   warp         MJX's Warp backend on the GPU (needs warp-lang): the template check on Warp and
+#                the 2048-env pair ls10 / warpls10 with XLA's command buffers off (Warp needs it),
+#                beside ls10 with them on (the trainer's setting), each its own process
 #   brax         Brax's own PPO (experiments/brax_ppo.py, needs the [brax] extra) beside mmjax's
 #                MetaMorph and MLP at an equal budget of BRAX_BUDGET env steps, and their figure
 # "all" = env scaling model profile train baselines zeroshot (the accelerator sections).
@@ -139,6 +142,13 @@ for section in "${sections[@]}"; do
       run physics $PY experiments/profile_physics.py --robots "$ROBOTS" --first 0 --last 100 --envs 2048 \
         --repeats 3 --ls-iterations 10 ;;
     parity) ROBOTS="$ROBOTS" OUT="$OUT/parity" run parity bash experiments/learning_parity.sh ;;
+    warp)
+      run warp_jax_cb $PY experiments/bench_env.py --robots "$ROBOTS" --envs 2048 --steps 20 --repeats 3 \
+        --variants ls10 --json "$OUT/warp_jax_cb.json"
+      XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=" run warp_check $PY -m mmjax.template check \
+        "$ROBOTS" --limit 5 --backend warp --rollout-steps 0 --json
+      XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=" run warp_pair $PY experiments/bench_env.py \
+        --robots "$ROBOTS" --envs 2048 --steps 20 --repeats 3 --variants ls10 warpls10 --json "$OUT/warp_pair.json" ;;
     train)
       # shellcheck disable=SC2086
       run train $PY -m mmjax.train --robots "$ROBOTS" --out "$OUT/train_ft" --time-limit-min "$TIME_MIN" \
