@@ -157,12 +157,9 @@ def reset_batch(template, num_envs: int, model=None, backend: str = "jax", seed:
 
 
 def bench_template(template, num_envs, steps, repeats, iterations=None, ls_iterations=None, backend="jax"):
-    # iterN caps both solver loops at N (lsN the line search alone); opt.iterations is static in
-    # MJX, so it is set on the stacked model that `physics.prepare` gives with the line-search cap
-    model = physics.prepare(template, ls_iterations=iterations if ls_iterations is None else ls_iterations,
-                            backend=backend)
-    if iterations is not None:
-        model = model.replace(opt=model.opt.replace(iterations=iterations))
+    # iterN caps both solver loops at N (lsN the line search alone, solverN the solver alone)
+    model = physics.prepare(template, iterations=iterations,
+                            ls_iterations=iterations if ls_iterations is None else ls_iterations, backend=backend)
     data, idx = reset_batch(template, num_envs, model, backend)
     step_fn = lambda d, u, aux: physics.step(aux[0], aux[1], d, u, FRAME_SKIP)  # noqa: E731
     return _time(_rollout(step_fn, template.mj_model.nu, num_envs, steps), data, repeats, aux=(model, idx))

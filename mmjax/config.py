@@ -269,6 +269,13 @@ class EnvConfig:
     benchmark robots C never needed more than 10, and the template passes the equivalence check
     against C unchanged with the cap (BENCHMARKS.md, "Solver line search"). 50 is MuJoCo's."""
 
+    solver_iterations: int | None = None
+    """Cap on the constraint solver's iterations per physics step; None keeps the template's
+    (MuJoCo's 100, the reference's). Under vmap MJX's solver loop runs until the slowest env of
+    the batch has converged, so every env pays for the slowest one's iterations; a cap bounds
+    that, and changes what is computed where an env would need more (BENCHMARKS.md, "The solver
+    loop under vmap")."""
+
     spread_phases: bool = False
     """Start every env at a random point of its first episode's time limit: the first episode
     of env i may last only ``episode_length - o_i`` steps, o_i ~ Uniform{0, ..., episode_length - 1}.
@@ -340,6 +347,8 @@ class EnvConfig:
                for name in ("frame_skip", "episode_length", "ls_iterations") if getattr(self, name) < 1]
         if self.max_terrain_resets is not None and self.max_terrain_resets < 1:
             out.append(f"--env.max-terrain-resets must be >= 1 (got {self.max_terrain_resets})")
+        if self.solver_iterations is not None and self.solver_iterations < 1:
+            out.append(f"--env.solver-iterations must be >= 1 (got {self.solver_iterations})")
         return out
 
 

@@ -73,16 +73,18 @@ def matmul_precision(precision: str):
     return contextlib.nullcontext() if precision == "default" else jax.default_matmul_precision(precision)
 
 
-def prepare(template: Template, *, ls_iterations: int | None = None, tolerance: float | None = None,
-            per_env_terrain: bool = False, backend: str = "jax") -> mjx.Model:
+def prepare(template: Template, *, iterations: int | None = None, ls_iterations: int | None = None,
+            tolerance: float | None = None, per_env_terrain: bool = False, backend: str = "jax") -> mjx.Model:
     """The template's stacked model on ``backend`` ("jax" or "warp", see the module docstring)
-    with the solver settings of a run: ``ls_iterations`` (a static field: it sizes the
-    line-search loop) and the solver ``tolerance`` (None keeps the template's). With
+    with the solver settings of a run: its ``iterations`` and ``ls_iterations`` (static fields:
+    they bound the solver's loops) and its ``tolerance`` (None keeps the template's). With
     ``per_env_terrain`` the template's own elevation data is dropped, as every env passes its
     own to `step` and friends."""
     check_backend(backend, per_env_terrain)
     model = template.model if backend == "jax" else _warp_model(template)
     opt = model.opt
+    if iterations is not None:
+        opt = opt.replace(iterations=iterations)
     if ls_iterations is not None:
         opt = opt.replace(ls_iterations=ls_iterations)
     if tolerance is not None:

@@ -482,6 +482,18 @@ def test_env_steps_with_the_line_search_cap(ft, robots):
         make_env(ft[0].template, EnvConfig(ls_iterations=0), "ft", 4)
 
 
+
+def test_solver_iterations_cap_reaches_the_physics(ft):
+    """--env.solver-iterations N: the env's model runs at most N solver iterations (MJX reads
+    the static field as its loop bound), and None keeps the template's (MuJoCo's 100)."""
+    env = ft[0]
+    assert env.stacked.opt.iterations == env.template.mj_model.opt.iterations == 100
+    capped = make_env(env.template, EnvConfig(solver_iterations=1), "ft", 4)
+    assert capped.stacked.opt.iterations == 1 and capped.stacked.opt.ls_iterations == EnvConfig().ls_iterations
+    assert EnvConfig(solver_iterations=0).problems() == ["--env.solver-iterations must be >= 1 (got 0)"]
+    with pytest.raises(EnvError, match="solver-iterations must be >= 1"):
+        make_env(env.template, EnvConfig(solver_iterations=0), "ft", 4)
+
 def test_warp_backend_without_warp_is_a_one_line_error(ft, monkeypatch):
     """--env.physics-backend warp where warp-lang is missing: a user error naming the extra
     (tests/test_warp.py runs the backend itself where it is installed)."""

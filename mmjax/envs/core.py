@@ -126,7 +126,7 @@ class Env:
         self._act_pad = jnp.asarray(~maps.joint_mask.reshape(maps.joint_mask.shape[0], -1))
         self._qmask, self._vmask = jnp.asarray(maps.qpos_mask), jnp.asarray(maps.qvel_mask)
         self._h0 = jnp.asarray([r.torso_height - 0.2 for r in template.robots], jnp.float32)
-        self.stacked = physics.prepare(template, ls_iterations=config.ls_iterations,
+        self.stacked = physics.prepare(template, iterations=config.solver_iterations, ls_iterations=config.ls_iterations,
                                        per_env_terrain=self.spec is not None, backend=config.physics_backend)
         self._dt = template.mj_model.opt.timestep * config.frame_skip
         self._ground_z = template.layout.ground_z
