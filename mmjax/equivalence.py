@@ -318,6 +318,7 @@ def check_template(
     rollout_steps: int = 50,
     solver_tolerance: float | None = SOLVER_TOLERANCE,
     ls_iterations: int | None = None,
+    solver_iterations: int | None = None,
     physics_precision: str = "highest",
     backend: str = "jax",
     progress: bool = False,
@@ -328,7 +329,8 @@ def check_template(
     MuJoCo's 1e-8), so that the comparison measures the models, not where two Newton solvers
     with different line searches happen to stop on a stiff contact state. ``ls_iterations``
     caps the template's line-search iterations (None: MuJoCo's 50; MuJoCo C keeps its own),
-    to check that a cap changes nothing. ``physics_precision`` is the matmul precision of the
+    to check that a cap changes nothing; ``solver_iterations`` caps its solver iterations (None:
+    MuJoCo's 100) to measure what that cap changes. ``physics_precision`` is the matmul precision of the
     float32 figures, as the env's ``EnvConfig.physics_precision`` (the float64 run is exact
     whatever it is). ``backend`` is the MJX backend checked; "warp" runs in float32 only, and
     its results are checked against ``tol`` (None: ``TOL`` on JAX, ``TOL_F32`` on Warp)."""
@@ -340,9 +342,11 @@ def check_template(
     K, S = template.num_robots, num_states
     rng = np.random.default_rng(seed)
     m0 = template.mj_model
-    if ls_iterations is not None and ls_iterations < 1:
-        raise ValueError(f"ls_iterations must be positive, got {ls_iterations}")
-    stacked = physics.prepare(template, ls_iterations=ls_iterations, tolerance=solver_tolerance, backend=backend)
+    for name, value in [("ls_iterations", ls_iterations), ("solver_iterations", solver_iterations)]:
+        if value is not None and value < 1:
+            raise ValueError(f"{name} must be positive, got {value}")
+    stacked = physics.prepare(template, iterations=solver_iterations, ls_iterations=ls_iterations,
+                              tolerance=solver_tolerance, backend=backend)
     natives, samples, index = [], [], []
     qpos_t, qvel_t, ctrl_t = np.zeros((K, S, m0.nq)), np.zeros((K, S, m0.nv)), np.zeros((K, S, m0.nu))
     for k, robot in enumerate(template.robots):
@@ -528,6 +532,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="constraint solver tolerance on both sides (MuJoCo's default is 1e-8)")
     p.add_argument("--ls-iterations", type=int, default=None,
                    help="cap the template's line-search iterations (MuJoCo's default is 50)")
+    p.add_argument("--solver-iterations", type=int, default=None,
+                   help="cap the template's solver iterations (MuJoCo's default is 100; the env's --env.solver-iterations)")
     p.add_argument("--drop-exclusions", action="store_true", help="the reference's contact rule")
     p.add_argument("--physics-precision", choices=("default", "high", "highest"), default="highest",
                    help="matmul precision of the float32 figures (the env's setting; default = JAX's, TF32 on GPUs)")
@@ -562,9 +568,10 @@ def _run(args, out) -> int:
     if args.states < 1:
         print("error: --states must be positive", file=sys.stderr)
         return 2
-    if args.ls_iterations is not None and args.ls_iterations < 1:
-        print("error: --ls-iterations must be positive", file=sys.stderr)
-        return 2
+    for flag, value in [("--ls-iterations", args.ls_iterations), ("--solver-iterations", args.solver_iterations)]:
+        if value is not None and value < 1:
+            print(f"error: {flag} must be positive", file=sys.stderr)
+            return 2
     results = check_template(
         template,
         num_states=args.states,
@@ -575,6 +582,7 @@ def _run(args, out) -> int:
         rollout_steps=args.rollout_steps,
         solver_tolerance=args.solver_tolerance,
         ls_iterations=args.ls_iterations,
+        solver_iterations=args.solver_iterations,
         backend=args.backend,
         progress=not args.json,
     )

@@ -143,6 +143,14 @@ def test_check_command_bad_folder(tmp_path):
     assert main(["check", str(tmp_path / "missing")]) == 2
 
 
+def test_check_command_bad_solver_caps(capsys):
+    from mmjax.equivalence import main
+
+    for flag in ("--ls-iterations", "--solver-iterations"):
+        assert main(["check", str(HERE / "robots"), "--limit", "1", flag, "0"]) == 2
+        assert capsys.readouterr().err.strip().splitlines()[-1] == f"error: {flag} must be positive"
+
+
 def _c_forward_own_contacts(native, d, mjx_contacts):
     """MuJoCo C's forward dynamics with its own collision detection: which geoms touch, where,
     how deep and along which normal are C's. Only each contact's tangent axes are turned to
