@@ -94,7 +94,11 @@ for section in "${sections[@]}"; do
         --variants default ls10 --json "$OUT/solver_env.json"
       run solver_batch $PY experiments/solver_stats.py --robots "$ROBOTS" --mjx-envs 2048 --steps 60
       run solver_cap $PY experiments/bench_env.py --robots "$ROBOTS" --envs 64 2048 --steps 20 --repeats 3 \
-        --variants ls10 solver4 solver2 solver1 --json "$OUT/solver_cap.json" ;;
+        --variants ls10 solver4 solver2 solver1 --json "$OUT/solver_cap.json"
+      for n in 4 8 16; do  # what a solver cap changes against C (first 5 robots)
+        run "solver_check_iter$n" $PY -m mmjax.template check "$ROBOTS" --limit 5 --no-float32 --rollout-steps 0 \
+          --ls-iterations 10 --solver-iterations "$n" --json
+      done ;;
     checkpoint)
       run checkpoint $PY experiments/checkpoint_size.py --robots "$ROBOTS" --steps 20 ;;
     env)
