@@ -97,7 +97,7 @@ for section in "${sections[@]}"; do
         --variants ls10 solver4 solver2 solver1 --json "$OUT/solver_cap.json"
       for n in 4 8 16; do  # what a solver cap changes against C (first 5 robots)
         run "solver_check_iter$n" $PY -m mmjax.template check "$ROBOTS" --limit 5 --no-float32 --rollout-steps 0 \
-          --ls-iterations 10 --solver-iterations "$n" --json
+          --ls-iterations 10 --solver-iterations "$n" --json || echo "solver cap $n: not exact (the check exits 1)"
       done ;;
     checkpoint)
       run checkpoint $PY experiments/checkpoint_size.py --robots "$ROBOTS" --steps 20 ;;
