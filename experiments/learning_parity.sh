@@ -7,13 +7,16 @@
 #   B  A with JAX's default matmul precision in the physics (TF32 on NVIDIA GPUs)
 #   C  the reference's batch shape at 256 envs x 320 steps (32 x 2560 is slower still)
 #   D  A with spread episode phases
+# and two throughput levers that change what is computed, run only when named in RUNS:
+#   E  A with bf16 activations in the encoder (--model.activation-dtype bfloat16)
+#   F  A with the constraint solver capped at 4 iterations (--env.solver-iterations 4)
 #
 #     ROBOTS=../shared/unimals_100/train OUT=runs/parity TIME_MIN=9 bash experiments/learning_parity.sh
 #
 # Calling it again with the same OUT resumes every run that has not reached STOP (a device call
 # of TIME_MIN minutes each time: the runs checkpoint and stop before it ends), then draws
 # OUT/parity.png and writes its table at equal env steps, OUT/parity.md, with
-# `python -m mmjax.metrics compare`. RUNS="A D" runs a subset (default all four).
+# `python -m mmjax.metrics compare`. RUNS="A D" runs a subset (default A B C D; RUNS="A E F" the levers).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 ROBOTS=${ROBOTS:-../shared/unimals_100/train}
@@ -29,9 +32,11 @@ declare -A FLAGS=(
   [B]="--env.physics-precision default"
   [C]="--envs 256 --ppo.rollout-steps 320"
   [D]="--env.spread-phases True"
+  [E]="--model.activation-dtype bfloat16"
+  [F]="--env.solver-iterations 4"
 )
 for name in $RUNS; do
-  [[ -v FLAGS[$name] ]] || { echo "RUNS: unknown run '$name' (choose from A B C D)" >&2; exit 2; }
+  [[ -v FLAGS[$name] ]] || { echo "RUNS: unknown run '$name' (choose from A B C D E F)" >&2; exit 2; }
 done
 for name in $RUNS; do
   run="$OUT/$name"
@@ -47,7 +52,8 @@ for name in $RUNS; do
 done
 wait
 tail -n 3 "$OUT"/?.log
-declare -A LABELS=([A]="A default" [B]="B physics TF32" [C]="C 256x320" [D]="D spread phases")
+declare -A LABELS=([A]="A default" [B]="B physics TF32" [C]="C 256x320" [D]="D spread phases"
+                   [E]="E bf16 activations" [F]="F solver cap 4")
 dirs=() labels=()
 for name in $RUNS; do dirs+=("$OUT/$name"); labels+=("${LABELS[$name]}"); done
 $PY -m mmjax.metrics compare "${dirs[@]}" --labels "${labels[@]}" --out "$OUT/parity.png" \
