@@ -389,9 +389,13 @@ def main(argv=None):
         return report(args.summarise, json.loads(meta_file.read_text()), args.json)
     if args.robots is None:
         p.error("--robots is required (or --summarise DIR)")
-    if not args.keep_command_buffers and "--xla_gpu_enable_command_buffer" not in os.environ.get("XLA_FLAGS", ""):
-        # before anything runs in JAX: XLA reads XLA_FLAGS once, when its backend starts
-        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_gpu_enable_command_buffer=".strip()
+    from mmjax.physics import NO_COMMAND_BUFFERS_FLAG
+
+    # a command-buffer setting of the user's own stays; before anything runs in JAX, as XLA
+    # reads XLA_FLAGS once, when its backend starts
+    flags = os.environ.get("XLA_FLAGS", "")
+    if not args.keep_command_buffers and NO_COMMAND_BUFFERS_FLAG.rstrip("=") not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {NO_COMMAND_BUFFERS_FLAG}".strip()
 
     from mmjax.model import ActorCritic
     from mmjax.rollout import make_iteration

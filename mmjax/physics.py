@@ -41,9 +41,9 @@ from mmjax.errors import UserError
 from mmjax.template import PAIR_OFF_MARGIN, Template, static_differences
 
 # XLA records a GPU program's kernels as CUDA graphs ("command buffers"), and MJX's Warp calls
-# bring graphs of their own to nest in them; on an H100 (CUDA driver 13.0) the driver refused that
-# (CUDA_ERROR_NOT_SUPPORTED at the first step), and the same programs ran with the flag below.
-WARP_GPU_XLA_FLAG = "--xla_gpu_enable_command_buffer="
+# bring graphs of their own to nest in them, which the CUDA driver refused at the first step;
+# with this XLA flag (every command buffer off) the same programs ran (BENCHMARKS.md, Warp).
+NO_COMMAND_BUFFERS_FLAG = "--xla_gpu_enable_command_buffer="
 RESET_NOISE = 0.005  # half-width of the uniform reset noise on every real qpos and qvel entry
 BACKENDS = ("jax", "warp")
 
@@ -106,7 +106,7 @@ def check_backend(backend: str, per_env_terrain: bool = False) -> None:
                            "elevation data among all envs (hfield_data is not per world); use 'jax'")
     if backend == "warp" and jax.default_backend() == "gpu" and not command_buffers_off(os.environ.get("XLA_FLAGS", "")):
         raise BackendError(f"physics backend 'warp' on a GPU needs XLA's command buffers off: start the process "
-                           f"with XLA_FLAGS={WARP_GPU_XLA_FLAG} (XLA reads it once, at start)")
+                           f"with XLA_FLAGS={NO_COMMAND_BUFFERS_FLAG} (XLA reads it once, at start)")
 
 
 def command_buffers_off(xla_flags: str) -> bool:
