@@ -112,7 +112,7 @@ def check_backend(backend: str, per_env_terrain: bool = False) -> None:
 def command_buffers_off(xla_flags: str) -> bool:
     """Whether ``xla_flags`` (XLA_FLAGS' text) switches every kind of XLA's GPU command buffer off:
     its last ``--xla_gpu_enable_command_buffer`` has an empty value."""
-    values = re.findall(r"--xla_gpu_enable_command_buffer=(\S*)", xla_flags)
+    values = re.findall(re.escape(NO_COMMAND_BUFFERS_FLAG) + r"(\S*)", xla_flags)
     return bool(values) and values[-1].strip("'\"") == ""
 
 
