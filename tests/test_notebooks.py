@@ -1,13 +1,16 @@
 """The notebooks of `experiments/notebooks`: stored without outputs, and executed top to bottom
 on the CPU with nbclient in their CI size (``MMJAX_NOTEBOOK_TINY=1``: the smoke preset on the
-two hand robots, two tiny iterations, 16- and 20-step episodes, 2 trials). quickstart.ipynb
-trains the run that zero_shot.ipynb then evaluates (``MMJAX_NOTEBOOK_RUN``); both share one
-JAX compilation cache, so the episode program of the quickstart's video is not compiled again
-for the zero-shot notebook's attention analysis. Rendering cells print a note instead of a
-picture where no headless OpenGL backend works."""
+two hand robots, three tiny iterations, 12- and 20-step episodes, 2 trials). quickstart.ipynb
+trains the run that zero_shot.ipynb then evaluates (``MMJAX_NOTEBOOK_RUN``). Their kernels use
+the suite's JAX compilation cache (tests/conftest.py), so the episode program of the
+quickstart's video is not compiled again for the zero-shot notebook's attention analysis, and
+the tiny run is tests/test_regression.py's smoke_ft run, whose process (started after this
+module) loads the notebook's compiled training programs. Rendering cells print a note instead
+of a picture where no headless OpenGL backend works."""
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from pathlib import Path
@@ -43,7 +46,6 @@ def test_notebooks_execute_top_to_bottom(tmp_path, monkeypatch):
     run = tmp_path / "run"
     monkeypatch.setenv("MMJAX_NOTEBOOK_TINY", "1")
     monkeypatch.setenv("MMJAX_NOTEBOOK_RUN", str(run))
-    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "jax_cache"))
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
     monkeypatch.setenv("JAX_PLATFORMS", "cpu")
     seconds = {}
@@ -58,7 +60,22 @@ def test_notebooks_execute_top_to_bottom(tmp_path, monkeypatch):
         assert "tiny=True" in text, name
     print("notebook seconds:", {k: round(v, 1) for k, v in seconds.items()})
     assert (run / "metrics.csv").is_file() and (run / "curve.png").is_file()
-    assert sorted(p.name for p in (run / "checkpoints").iterdir() if p.name.isdigit()) == ["2"]
+    assert sorted(p.name for p in (run / "checkpoints").iterdir() if p.name.isdigit()) == ["3"]
+    # the regression's smoke_ft run, field by field but for where it writes (so that one compile
+    # serves both; a change to either shows here)
+    from mmjax import config as C, train
+    from mmjax.parallel import resolve_devices
+    from test_regression import RUNS
+
+    ours, theirs = (C.to_dict(cfg) for cfg in (C.load_json(run / "config.json"),
+                                               train.parse_args(list(RUNS["smoke_ft"])).config))
+    assert Path(ours["train"]["robots"]).resolve() == (REPO / theirs["train"]["robots"]).resolve()
+    assert json.loads((run / "run.json").read_text())["robots"] == ["biped", "chain"]  # all of them
+    host = {"out", "robots", "num_robots", "tensorboard", "progress", "checkpoint_every"}
+    for d in (ours, theirs):
+        d["train"] = {k: v for k, v in d["train"].items() if k not in host}
+        d["train"]["devices"] = resolve_devices(d["train"]["devices"])  # 0: all, as the run saves it
+    assert ours == theirs
     out = run / "zero_shot"
     assert (out / "zero_shot.png").is_file() and (out / "zero_shot.csv").is_file()
     sets = [line.split(",")[1] for line in (out / "zero_shot.csv").read_text().splitlines()[1:]]
