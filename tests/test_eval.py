@@ -4,14 +4,17 @@ its training state), `mmjax.eval` (pinned robots, first episodes, bootstrap CI),
 `mmjax.analysis` (stable rank, position similarity, attention over an episode) and
 `mmjax.render` (a frame that is not blank, grid tiles that show their robots). CPU and tiny: one
 source checkpoint per module from a one-iteration toy-task run whose model has the real env's
-token layout (12 x 52), so its policy also drives the MJX env of the hand robots; MJX compiles:
-two evaluators (with and without reset noise; each acts in both modes), side by side, one
-trajectory recorder, and the zero-shot script's own evaluator."""
+token layout (12 x 52), so its policy also drives the MJX env of the hand robots, and one
+fine-tuning of it; MJX compiles: two evaluators (with and without reset noise; each acts in
+both modes) and one trajectory recorder, side by side, and the zero-shot script's own
+evaluator."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
+import io
 import json
 import os
 import subprocess
@@ -178,12 +181,15 @@ def evaluators(policy):
     starts at rest (no reset noise) and ends by a fall once the torso is at its standing height
     h0 (fall ratio 1: landing from the 0.2 m spawn gap ends most episodes before the 20-step
     time limit) "still", deterministic unless called with ``deterministic=False`` (one program
-    for both modes). Values: (policy, env, evaluator)."""
+    for both modes). Values: (policy, env, evaluator); and under "still_trajectory" the
+    trajectory `rollout_trajectory` records on the still env (envs on robots [0, 0, 1, 1], 20
+    steps, seed 3), its program compiled beside the evaluators'."""
     noisy = make_eval_env(policy, load_robots_for(policy, HAND_ROBOTS), "ft", num_envs=4, episode_length=6)
     p = _with_env(policy, reset_noise=0.0, fall_ratio=1.0)
     still = make_eval_env(p, load_robots_for(p, HAND_ROBOTS), "ft", num_envs=4, episode_length=20)
     made = {"noisy": (policy, noisy, Evaluator(policy, noisy)), "still": (p, still, Evaluator(p, still))}
-    in_threads(*((evaluator, 1) for _, _, evaluator in made.values()))
+    *_, made["still_trajectory"] = in_threads(*((evaluator, 1) for _, _, evaluator in made.values()),
+                                              (rollout_trajectory, p, still, [0, 0, 1, 1], 20, 3))
     return made
 
 
@@ -215,10 +221,10 @@ def test_reported_return_is_the_sum_of_the_first_episodes_raw_rewards(evaluators
     running return at the episode's end). Without reset noise and with the mean action both
     replay the same episodes, whatever their keys; the episodes that end before the time
     limit check that nothing after the first episode counts."""
-    p, env, evaluator = evaluators["still"]
+    evaluator = evaluators["still"][2]
     res = evaluator(trials=2, seed=0)
     np.testing.assert_array_equal(res.returns[:, 0], res.returns[:, 1])  # deterministic, no noise: equal trials
-    traj = rollout_trajectory(p, env, [0, 0, 1, 1], steps=20, seed=3)
+    traj = evaluators["still_trajectory"]  # rollout_trajectory(p, env, [0, 0, 1, 1], steps=20, seed=3)
     alive = traj["alive"][:-1]  # (T, N): step t belongs to the first episode
     assert not np.any(traj["reward"][~alive])
     np.testing.assert_allclose(res.returns.reshape(-1), traj["reward"].sum(0), rtol=1e-6, atol=1e-6)
@@ -276,15 +282,22 @@ def test_confidence_interval_is_over_robot_means():
 
 
 @pytest.fixture(scope="module")
-def hfield_run(tmp_path_factory) -> Path:
-    """A toy-task run whose model takes a heightmap (the toy env's: 6 numbers)."""
-    out = tmp_path_factory.mktemp("eval_hfield") / "run"
-    args = toy_args(out) + ["--model.ext-mix", "late", "--model.ext-hidden-dims", "8"]
-    assert train.main(args) == 0
-    return out
+def frozen_run(source_run, tmp_path_factory) -> tuple[Path, str]:
+    """(run folder, what the command printed) of a one-iteration fine-tuning of the source run on
+    the toy task whose model adds a heightmap encoder (the toy env's heightmap: 6 numbers), only
+    the decoders trainable: `test_finetune_freezes_and_adds_a_heightmap_encoder` checks it, and
+    the eval command's errors are checked on it as a run whose model takes a heightmap."""
+    out = tmp_path_factory.mktemp("eval_frozen") / "frozen"
+    args = toy_args(out) + ["--init-from", str(source_run), "--finetune.trainable", "decoder",
+                            "--model.ext-mix", "late", "--model.ext-hidden-dims", "8"]
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert train.main(args) == 0
+    return out, printed.getvalue()
 
 
-def test_eval_command_bad_inputs_end_in_one_line_errors(source_run, hfield_run, capsys):
+def test_eval_command_bad_inputs_end_in_one_line_errors(source_run, frozen_run, capsys):
+    hfield_run = frozen_run[0]
     robots = ["--robots", str(HAND_ROBOTS)]
     cases = [
         (["--run", str(source_run), *robots, "--task", "moon"], "--task 'moon': choose one of"),
@@ -327,16 +340,13 @@ def test_finetune_starts_from_the_source_weights(source_run, tmp_path):
     assert np.all(np.asarray(carry.obs_stats.count) >= np.asarray(source.count))
 
 
-def test_finetune_freezes_and_adds_a_heightmap_encoder(source_run, tmp_path, capsys):
-    out = tmp_path / "frozen"
-    args = toy_args(out) + ["--init-from", str(source_run), "--finetune.trainable", "decoder",
-                            "--model.ext-mix", "late", "--model.ext-hidden-dims", "8"]
-    assert train.main(args) == 0
+def test_finetune_freezes_and_adds_a_heightmap_encoder(source_run, frozen_run, tmp_path, capsys):
+    out, printed = frozen_run
     report = json.loads((out / "finetune.json").read_text())
     assert "params/actor/hfield_encoder_0/kernel" in report["fresh"]
     assert {m["name"] for m in report["mismatched"]} == {"params/actor/decoder_out/kernel",
                                                          "params/critic/decoder_out/kernel"}
-    assert "fresh (not in the source)" in capsys.readouterr().out
+    assert "fresh (not in the source)" in printed
     src = _source_params(source_run)
     after = named_leaves(load_policy(out).params)
     frozen = [n for n in after if "decoder" not in n and n in src]
