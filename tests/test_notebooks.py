@@ -1,12 +1,13 @@
 """The notebooks of `experiments/notebooks`: stored without outputs, and executed top to bottom
 on the CPU with nbclient in their CI size (``MMJAX_NOTEBOOK_TINY=1``: the smoke preset on the
-two hand robots, three tiny iterations, 12- and 20-step episodes, 2 trials). quickstart.ipynb
+two hand robots, three tiny iterations, 6- and 20-step episodes, 2 trials). quickstart.ipynb
 trains the run that zero_shot.ipynb then evaluates (``MMJAX_NOTEBOOK_RUN``). Their kernels use
 the suite's JAX compilation cache (tests/conftest.py), so the episode program of the
 quickstart's video is not compiled again for the zero-shot notebook's attention analysis, and
-the tiny run is tests/test_regression.py's smoke_ft run, whose process (started after this
-module) loads the notebook's compiled training programs. Rendering cells print a note instead
-of a picture where no headless OpenGL backend works."""
+the tiny run is tests/test_regression.py's smoke_ft run (test_train's real-env smoke test is
+that run with the periodic evaluation), whose later runs load the training programs the
+quickstart compiled. Rendering cells print a note instead of a picture where no headless
+OpenGL backend works."""
 
 from __future__ import annotations
 

@@ -33,13 +33,16 @@ ATOL_OF = {"explained_variance": 1e-6}
 
 RUNS = {
     # The real env: the two hand robots on flat terrain (a small template, quicker to compile
-    # than bundled robots'; the path is the repository's, where the runs start), a 12-step time
-    # limit so that truncation, its bootstrap and the auto-reset all run, balancing from
-    # iteration 3 (smoke: warm-up 2).
+    # than bundled robots'; the path is the repository's, where the runs start), a 6-step time
+    # limit so that truncation, its bootstrap and the auto-reset all run, with spread phases
+    # (first episodes cut short) and no falls (fall ratio -1), balancing from iteration 3
+    # (smoke: warm-up 2). The notebooks' CI-sized run is this run, and test_train's real-env
+    # smoke test this run with the periodic evaluation: one compile of its training programs
+    # serves all three (the suite's compilation cache, tests/conftest.py).
     "smoke_ft": (
         "--preset", "smoke", "--task", "ft", "--robots", "tests/robots", "--envs", "4", "--ppo.rollout-steps", "16",
-        "--total-steps", str(4 * 16 * 3), "--ppo.minibatch-size", "32", "--env.episode-length", "12",
-        "--seed", "7",
+        "--total-steps", str(4 * 16 * 3), "--ppo.minibatch-size", "32", "--env.episode-length", "6",
+        "--env.fall-ratio", "-1", "--env.spread-phases", "True", "--seed", "7",
     ),
     # The stand-in env without physics (`--task toy`): terminations and time limits, balancing.
     "smoke_toy": (

@@ -481,22 +481,28 @@ def test_real_env_smoke_with_spread_phases_and_periodic_evaluation(tmp_path):
     """The trainer on the real env, with 6-step episodes that cannot end by a fall (fall ratio
     -1): with spread phases most first episodes hit a shortened limit (``info_phase_cut``) and are
     not counted as episodes, every other timeout is; the periodic evaluation runs on its own env
-    without spread phases, so its episodes are the full 6 steps at every evaluation."""
+    without spread phases, so its episodes are the full 6 steps at every evaluation. The run is
+    tests/test_regression.py's smoke_ft (3 iterations of 4 envs x 16 steps) with the evaluation
+    after every iteration: its training programs come from the suite's compilation cache when
+    that test (or the notebooks', the same run) ran first."""
+    from test_regression import RUNS
+
     out = tmp_path / "real"
-    args = ["--preset", "smoke", "--robots", str(REPO / "tests" / "robots"), "--envs", "4", "--ppo.rollout-steps", "16",
-            "--total-steps", str(4 * 16 * 2), "--ppo.minibatch-size", "32", "--out", str(out),
-            "--progress", "False", "--env.episode-length", "6", "--env.fall-ratio", "-1",
-            "--env.spread-phases", "True", "--eval-every", "1"]
-    assert train.main(args) == 0
+    args = list(RUNS["smoke_ft"])
+    args[args.index("--robots") + 1] = str(REPO / "tests" / "robots")
+    value = lambda flag: args[args.index(flag) + 1]  # noqa: E731
+    assert (value("--env.episode-length"), value("--env.fall-ratio"), value("--env.spread-phases")) == (
+        "6", "-1", "True"), args  # what the checks below assume
+    assert train.main(args + ["--eval-every", "1", "--out", str(out), "--progress", "False"]) == 0
     header, rows = read_csv(out / "metrics.csv")
-    assert [r["iteration"] for r in rows] == [1, 2]
+    assert [r["iteration"] for r in rows] == [1, 2, 3]
     assert np.isfinite(rows[-1]["loss"])
     assert {"reference_mean_return", "eval_return", "eval_length"} <= set(header)
     assert rows[0]["info_phase_cut"] >= 1  # 4 first episodes, each cut with probability 5/6
     for r in rows:
         assert r["episodes"] == r["info_timeout"] - r["info_phase_cut"] and r["info_fell"] == 0
         assert r["eval_length"] == 6.0 and np.isfinite(r["eval_return"])
-    assert rows[1]["info_phase_cut"] == 0  # only first episodes are cut
+    assert rows[1]["info_phase_cut"] == rows[2]["info_phase_cut"] == 0  # only first episodes are cut
     # 16 steps of 4 envs: every env completes at least one full 6-step episode, so both robots have
     # episodes and the reference's figure is defined
     assert np.isfinite(rows[1]["reference_mean_return"])
