@@ -415,11 +415,31 @@ def _complete_checkpoints(out: Path) -> list[int]:
     return sorted(int(p.name) for p in d.iterdir() if p.name.isdigit() and (p / "commit_success.txt").exists())
 
 
-def test_killed_run_resumes(tmp_path):
+KILLED_ITERATIONS = 30
+
+
+@pytest.fixture(scope="module", autouse=True)
+def uninterrupted_run(tmp_path_factory, request):
+    """The uninterrupted run that `test_killed_run_resumes` compares with, started with the
+    module as a process of its own (`python -m mmjax.train`): it compiles the run's programs
+    beside the module's first tests and leaves them in the suite's compilation cache, from which
+    the run to be killed and its resume load them."""
+    if not selected(request, "test_killed_run_resumes"):
+        yield None
+        return
+    tmp = tmp_path_factory.mktemp("uninterrupted")
+    out = tmp / "run"
+    started = Started(["-m", "mmjax.train", *tiny_args(out, KILLED_ITERATIONS), "--tensorboard", "False"],
+                      tmp / "log", cwd=tmp)
+    yield out, started
+    started.stop()
+
+
+def test_killed_run_resumes(tmp_path, uninterrupted_run):
     """SIGKILL a run at a random moment after its first checkpoint, plant an unfinished
     checkpoint (a save that never completed), then --resume: the run completes and its metrics
     are those of an uninterrupted run."""
-    iterations = 30
+    iterations = KILLED_ITERATIONS
     out = tmp_path / "run"
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     cmd = [sys.executable, "-m", "mmjax.train", *tiny_args(out, iterations)]
@@ -447,8 +467,9 @@ def test_killed_run_resumes(tmp_path):
     assert [r["iteration"] for r in rows] == list(range(1, iterations + 1))
     assert _complete_checkpoints(out)[-1] == iterations
 
-    reference = tmp_path / "reference"
-    train.run(train.parse_args(tiny_args(reference, iterations) + ["--tensorboard", "False"]).config)
+    reference, started = uninterrupted_run
+    straight = started.wait(timeout=600)
+    assert straight.returncode == 0, straight.stderr[-2000:]
     _, ref_rows = read_csv(reference / "metrics.csv")
     same_rows(ref_rows, rows)
 
