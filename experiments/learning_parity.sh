@@ -23,7 +23,9 @@ ROBOTS=${ROBOTS:-../shared/unimals_100/train}
 OUT=${OUT:-runs/parity}
 STOP=${STOP:-35}
 TIME_MIN=${TIME_MIN:-9}
-EVAL_EVERY=${EVAL_EVERY:-7}
+# the default preset's 10: each evaluation is 1000 sequential steps, ~30 % of a run's device time
+# at 10 (BENCHMARKS.md, "Learning parity on an H100")
+EVAL_EVERY=${EVAL_EVERY:-10}
 PY=${PYTHON:-python}
 RUNS=${RUNS:-A B C D}
 mkdir -p "$OUT"
