@@ -285,7 +285,9 @@ class EnvConfig:
     whose rollouts span several episodes per env. A first episode that hits its shortened limit
     is reported in ``info['phase_cut']`` and is left out of the episode statistics and the
     balancing (it is still a truncation for the PPO targets); one that ends by a fall first is a
-    complete episode like any other."""
+    complete episode like any other. Off by default, as in the reference: on the GPU it changed
+    neither the learning curve nor when the reference's headline first exists (BENCHMARKS.md,
+    "Learning parity on an H100")."""
 
     physics_precision: Literal["default", "high", "highest"] = "highest"
     """Precision of the float32 matrix products inside the env's physics (MJX's mass matrix,
