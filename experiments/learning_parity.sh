@@ -17,6 +17,7 @@
 # of TIME_MIN minutes each time: the runs checkpoint and stop before it ends), then draws
 # OUT/parity.png and writes its table at equal env steps, OUT/parity.md, with
 # `python -m mmjax.metrics compare`. RUNS="A D" runs a subset (default A B C D; RUNS="A E F" the levers).
+# NGPU=N overrides the number of GPUs found by nvidia-smi (runs are spread over the first N).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 ROBOTS=${ROBOTS:-../shared/unimals_100/train}
@@ -40,8 +41,15 @@ declare -A FLAGS=(
 for name in $RUNS; do
   [[ -v FLAGS[$name] ]] || { echo "RUNS: unknown run '$name' (choose from A B C D E F)" >&2; exit 2; }
 done
+# On a machine with several GPUs each run gets its own card (round-robin), so the runs go in
+# parallel and each one's env steps/s is a lone run's; with one GPU they share it.
+NGPU=${NGPU:-$(nvidia-smi -L 2>/dev/null | grep -c '^GPU')}
+i=0
 for name in $RUNS; do
   run="$OUT/$name"
+  card=""
+  (( ${NGPU:-0} > 1 )) && card="CUDA_VISIBLE_DEVICES=$(( i % NGPU ))"
+  i=$(( i + 1 ))
   if [[ -f $run/config.json ]]; then
     args=(--resume "$run")
   else
@@ -49,7 +57,8 @@ for name in $RUNS; do
     args=(--preset default --out "$run" --eval-every "$EVAL_EVERY" --eval-trials 2 --keep-checkpoints 1
           --checkpoint-every 5 ${FLAGS[$name]})
   fi
-  $PY -m mmjax.train "${args[@]}" --robots "$ROBOTS" --stop-after "$STOP" --time-limit-min "$TIME_MIN" \
+  # shellcheck disable=SC2086
+  env $card $PY -m mmjax.train "${args[@]}" --robots "$ROBOTS" --stop-after "$STOP" --time-limit-min "$TIME_MIN" \
     --progress False > "$OUT/$name.log" 2>&1 &
 done
 wait
