@@ -2,11 +2,16 @@
 
     python experiments/profile_trace.py --robots DIR [--iterations 2] [--json F] [--trace-dir D] \
         [-- TRAINER FLAGS ...]      # e.g. -- --model.matmul-dtype bfloat16 --envs 4096
+    python experiments/profile_trace.py --robots DIR --trace-rollout-steps 10 --trace-epochs 1   # a smaller trace
     python experiments/profile_trace.py --summarise D [--json F]   # a kept trace, elsewhere
 
 The program is the trainer's own: the flags after ``--`` are parsed by `mmjax.train` (preset
 ``default`` unless given), the env and the jitted iteration are built as the trainer builds them,
 the iteration is compiled and called once to warm up, then ``--iterations`` calls are traced.
+With ``--trace-rollout-steps R`` / ``--trace-epochs E`` a reduced iteration is traced instead
+(R rollout steps of the same envs, E epochs of the same minibatches: the same per-step programs,
+fewer of them, so a smaller trace) and its rollout and update times are scaled to the full
+iteration's rollout steps and gradient steps.
 
 Each device event of the trace (a GPU kernel or copy; on the CPU, each XLA thunk) carries the
 name of the HLO instruction it ran. The compiled program's HLO text gives that instruction's
@@ -47,6 +52,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import dataclasses
 import datetime
 import faulthandler
 import glob
@@ -268,8 +274,11 @@ def busy_ns(events) -> float:
     return total
 
 
-def summarise(events, hlo: dict, iterations: int) -> dict:
-    """Per (phase, category): ms per iteration and kernel count; and the top instructions."""
+def summarise(events, hlo: dict, iterations: int, scales: dict | None = None) -> dict:
+    """Per (phase, category): ms per iteration and kernel count; and the top instructions.
+    `scales` (phase -> factor, default 1) turns a reduced iteration's phase times into the full
+    iteration's (`trace_scales`); kernel counts stay as traced."""
+    scales = scales or {}
     by = collections.defaultdict(lambda: [0.0, 0])
     top = collections.defaultdict(float)
     for hlo_op, kernel, _, dur in events:
@@ -277,13 +286,24 @@ def summarise(events, hlo: dict, iterations: int) -> dict:
         if row.get("opcode") in CONTROL_OPS:
             continue  # CPU thunks of loops/conditionals contain their bodies' events
         key = (phase_of(row.get("op_name", "")), category_of(row, kernel, hlo_op))
-        by[key][0] += dur / 1e6 / iterations
+        ms = dur / 1e6 / iterations * scales.get(key[0], 1.0)
+        by[key][0] += ms
         by[key][1] += 1
-        top[(key[0], key[1], hlo_op or kernel)] += dur / 1e6 / iterations
+        top[(key[0], key[1], hlo_op or kernel)] += ms
     rows = [dict(phase=p, category=c, ms=ms, kernels=n // iterations) for (p, c), (ms, n) in by.items()]
     rows.sort(key=lambda r: -r["ms"])
     tops = sorted(top.items(), key=lambda kv: -kv[1])[:25]
     return dict(rows=rows, top=[dict(phase=p, category=c, op=o, ms=ms) for (p, c, o), ms in tops])
+
+
+def trace_scales(ppo, traced) -> dict:
+    """Phase -> factor from a reduced iteration (`traced`, a PPOConfig with fewer rollout steps
+    and/or epochs, the same envs and minibatch size) to the full one (`ppo`). Each rollout step
+    and each gradient step is the same program at either size, so the rollout's time scales with
+    the rollout steps and the update's with the gradient steps; "other" (per-iteration
+    bookkeeping between them) is left as traced."""
+    steps = lambda c: c.epochs * c.num_minibatches  # noqa: E731
+    return {"rollout": ppo.rollout_steps / traced.rollout_steps, "update": steps(ppo) / steps(traced), "other": 1.0}
 
 
 def table(summary: dict, wall_ms: float, busy_ms: float) -> str:
@@ -328,7 +348,12 @@ def report(trace_dir: str, meta: dict, json_path: str | None = None) -> dict:
     if not events:
         print(f"no device events of {module} in the trace {xplanes[-1]} (is CUPTI available?)", flush=True)
     walls = meta["walls_s"]
-    summary = summarise(events, hlo, len(walls))
+    scales = meta.get("scales")
+    summary = summarise(events, hlo, len(walls), scales)
+    if scales:
+        print(f"a reduced iteration ({meta['traced_shape']}) was traced: the rollout's times are scaled "
+              f"x{scales['rollout']:g} and the update's x{scales['update']:g} to the full iteration, "
+              f"'other' is as traced; the wall and busy times below are the traced call's", flush=True)
     wall_ms = 1e3 * sum(walls) / len(walls)
     busy_ms = busy_ns(events) / 1e6 / len(walls)
     print(table(summary, wall_ms, busy_ms))
@@ -343,7 +368,8 @@ def report(trace_dir: str, meta: dict, json_path: str | None = None) -> dict:
         Path(json_path).write_text(json.dumps(dict(
             label=meta["label"], device=meta["device"], jax=meta["jax"], date=meta["date"], flags=meta["flags"],
             compile_s=meta["compile_s"], wall_ms=wall_ms, untraced_ms=1e3 * untraced_s, busy_ms=busy_ms,
-            xla_flags=meta.get("xla_flags", ""), events=len(events), **summary), indent=2))
+            xla_flags=meta.get("xla_flags", ""), scales=scales, traced_shape=meta.get("traced_shape"),
+            events=len(events), **summary), indent=2))
     return summary
 
 
@@ -378,6 +404,12 @@ def main(argv=None):
     p.add_argument("--trace-dir", default=None, help="keep the raw trace here (default: a temporary folder)")
     p.add_argument("--summarise", metavar="DIR", default=None,
                    help="summarise the trace an earlier run kept with --trace-dir DIR, without running")
+    p.add_argument("--trace-rollout-steps", type=int, default=0,
+                   help="trace an iteration of this many rollout steps (same envs) and scale the rollout's times "
+                        "to the config's; 0: the config's own")
+    p.add_argument("--trace-epochs", type=int, default=0,
+                   help="trace an update of this many epochs (same minibatch size) and scale the update's times "
+                        "to the config's gradient steps; 0: the config's own")
     p.add_argument("--json", default=None)
     p.add_argument("--label", default="")
     args, trainer_flags = p.parse_known_args(argv)
@@ -404,8 +436,18 @@ def main(argv=None):
 
     if not any(a == "--preset" or a.startswith("--preset=") for a in trainer_flags):
         trainer_flags = ["--preset", "default", *trainer_flags]
-    cfg = parse_args([*trainer_flags, "--robots", args.robots]).config
-    validate(cfg)
+    full = parse_args([*trainer_flags, "--robots", args.robots]).config
+    validate(full)
+    cfg, scales = full, None
+    if args.trace_rollout_steps > 0 or args.trace_epochs > 0:
+        # A smaller trace of the same per-step programs: the full iteration's trace has not come
+        # back on the GPUs tried (BENCHMARKS.md)
+        traced = dataclasses.replace(full.ppo, rollout_steps=args.trace_rollout_steps or full.ppo.rollout_steps,
+                                     epochs=args.trace_epochs or full.ppo.epochs)
+        if traced.num_minibatches < 1:
+            p.error(f"--trace-rollout-steps {traced.rollout_steps}: {traced.num_envs} envs x {traced.rollout_steps} "
+                    f"steps is less than one minibatch of {traced.minibatch_size}")
+        cfg, scales = dataclasses.replace(full, ppo=traced), trace_scales(full.ppo, traced)
     run = build_run(cfg)
     env = run.env
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}, "
@@ -451,7 +493,9 @@ def main(argv=None):
     meta = dict(label=args.label, device=jax.devices()[0].device_kind, jax=jax.__version__,
                 date=str(datetime.date.today()), flags=trainer_flags, compile_s=compile_s, walls_s=walls,
                 untraced_s=untraced_s, samples=cfg.ppo.num_envs * cfg.ppo.rollout_steps,
-                xla_flags=os.environ.get("XLA_FLAGS", ""))
+                xla_flags=os.environ.get("XLA_FLAGS", ""), scales=scales,
+                traced_shape=f"{cfg.ppo.num_envs} envs x {cfg.ppo.rollout_steps} steps, {cfg.ppo.epochs} epochs x "
+                             f"{cfg.ppo.num_minibatches} minibatches")
     (Path(trace_dir) / "meta.json").write_text(json.dumps(meta, indent=2))
     summary = report(trace_dir, meta, args.json)
     faulthandler.cancel_dump_traceback_later()

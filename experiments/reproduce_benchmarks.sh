@@ -134,6 +134,10 @@ for section in "${sections[@]}"; do
           --task-envs 2048 --task-steps 40 --repeats 2 --json "$OUT/profile_$task.json"
       done ;;
     trace)
+      # first a reduced iteration (10 rollout steps, 1 epoch; its phase times scaled to the full
+      # iteration's), whose trace is ~1/10 of the size
+      run trace_reduced $PY experiments/profile_trace.py --robots "$ROBOTS" --trace-rollout-steps 10 --trace-epochs 1 \
+        --json "$OUT/trace_reduced_f32.json"
       run trace $PY experiments/profile_trace.py --robots "$ROBOTS" --json "$OUT/trace_f32.json"
       run trace_bf16 $PY experiments/profile_trace.py --robots "$ROBOTS" --json "$OUT/trace_bf16.json" \
         -- --model.matmul-dtype bfloat16 ;;

@@ -41,6 +41,15 @@ def test_categories_from_metadata(profile_trace):
     assert profile_trace.phase_of("jit(it)/other") == "other"
 
 
+def test_trace_scales_from_a_reduced_iteration(profile_trace):
+    from mmjax.config import PPOConfig
+
+    full = PPOConfig(num_envs=2048, rollout_steps=40, epochs=8, minibatch_size=5120)  # 128 gradient steps
+    traced = PPOConfig(num_envs=2048, rollout_steps=10, epochs=1, minibatch_size=5120)  # 4
+    assert profile_trace.trace_scales(full, traced) == {"rollout": 4.0, "update": 32.0, "other": 1.0}
+    assert profile_trace.trace_scales(full, full) == {"rollout": 1.0, "update": 1.0, "other": 1.0}
+
+
 def test_a_real_trace_is_summarised_by_phase_and_category(profile_trace, tmp_path):
     def program(x, w, key):
         with jax.named_scope("rollout"):
@@ -71,6 +80,12 @@ def test_a_real_trace_is_summarised_by_phase_and_category(profile_trace, tmp_pat
     busy = profile_trace.busy_ns(events) / 1e6
     assert 0 < busy <= total + 1e-9
     assert "| **sum of kernels** |" in profile_trace.table(summary, wall_ms=busy, busy_ms=busy / 2)
+    # a reduced iteration's phases scaled to the full one's
+    scaled = profile_trace.summarise(events, hlo, iterations=2, scales={"rollout": 4.0, "update": 32.0})
+    sms = {(r["phase"], r["category"]): r["ms"] for r in scaled["rows"]}
+    for (phase, cat), v in ms.items():
+        factor = {"rollout": 4.0, "update": 32.0}.get(phase, 1.0)
+        assert sms[(phase, cat)] == pytest.approx(factor * v), (phase, cat)
     # the same summary later, from what a tracing run keeps beside its trace (--summarise)
     (tmp_path / "program.hlo.txt").write_text(text)
     meta = dict(label="", device="cpu", jax=jax.__version__, date="", flags=[], compile_s=0.0,
