@@ -436,10 +436,17 @@ class Config:
     finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
 
 
+# The presets' periodic evaluation: each one is a whole 1000-step episode per robot, stepped
+# in sequence at a small batch, so it costs several training iterations of device time; every
+# 50 iterations (4.1 M env steps) keeps it a small share of a run (BENCHMARKS.md, "Learning
+# parity on an H100"). Short runs that want a denser curve pass --eval-every.
+EVAL_EVERY = 50
+
+
 def default() -> Config:
-    """The original hyperparameters with every fix on; the current policy is evaluated every 10
-    iterations (`TrainConfig.eval_every`)."""
-    return Config(train=TrainConfig(eval_every=10))
+    """The original hyperparameters with every fix on; the current policy is evaluated every
+    `EVAL_EVERY` iterations (`TrainConfig.eval_every`)."""
+    return Config(train=TrainConfig(eval_every=EVAL_EVERY))
 
 
 def reference() -> Config:
@@ -449,7 +456,7 @@ def reference() -> Config:
         ppo=PPOConfig(num_envs=32, rollout_steps=2560),
         fidelity=FidelityConfig.reference(),
         env=EnvConfig.reference(),
-        train=TrainConfig(eval_every=10),
+        train=TrainConfig(eval_every=EVAL_EVERY),
     )
 
 
@@ -458,7 +465,7 @@ def paper() -> Config:
     return Config(
         model=ModelConfig(num_heads=1, encoder_dropout=0.1),
         ppo=PPOConfig(entropy_coef=0.01),
-        train=TrainConfig(eval_every=10),
+        train=TrainConfig(eval_every=EVAL_EVERY),
     )
 
 
