@@ -8,7 +8,9 @@ Every timed piece is its own jitted program over the trainer's real carry
 (`mmjax.rollout.make_iteration`): ``env`` = T env steps with random actions; ``rollout`` =
 `collect_rollout` (policy forward, env step, truncation values, observation statistics);
 ``update`` = `learn_from_rollout` on a collected rollout (reward scaling, GAE, PPO epochs,
-balancing); ``iteration`` = the trainer's iteration. All programs are compiled in threads
+balancing); ``iteration`` = the trainer's iteration; ``eval`` (not in the defaults) = the
+trainer's periodic evaluation (`mmjax.run.periodic_eval`: one whole episode per robot and
+``--eval-trials``), whose samples are its env steps, robots x trials x the episode length. All programs are compiled in threads
 (XLA compiles release the GIL, so on a many-core host they overlap); each is timed, one at a
 time on the device, as soon as its compile finishes: median of ``--repeats`` calls after one warm-up call. Samples per iteration
 = N x T; steps/s = N x T / seconds.
@@ -39,7 +41,7 @@ from mmjax import config as C  # noqa: E402
 from mmjax.model import ActorCritic  # noqa: E402
 from mmjax.ppo import learn_from_rollout, make_update_fn  # noqa: E402
 from mmjax.rollout import collect_rollout, make_iteration  # noqa: E402
-from mmjax.run import build_run  # noqa: E402
+from mmjax.run import build_run, periodic_eval  # noqa: E402
 from mmjax.train import for_task  # noqa: E402
 from bench_env import timing_lock  # noqa: E402
 
@@ -113,7 +115,8 @@ class Compiled:
     compile_s: float
 
 
-def programs_for(robots: str, task: str, n: int, t: int, dtype: str, pieces, precision: str = "highest"):
+def programs_for(robots: str, task: str, n: int, t: int, dtype: str, pieces, precision: str = "highest",
+                 eval_trials: int = 1):
     """[(name, fn, args, samples)] of the pieces for one shape; fn is jitted, args its inputs."""
     env, cfg, spec = _env_for(robots, task, n, t, dtype, precision)
     A = 2 * env.max_limbs
@@ -149,6 +152,12 @@ def programs_for(robots: str, task: str, n: int, t: int, dtype: str, pieces, pre
             out.append((f"{tag} update", jax.jit(learn), (carry, rollout, episodes), n * t))
     if "iteration" in pieces:
         out.append((f"{tag} iteration", jax.jit(iteration), (carry,), n * t))
+    if "eval" in pieces:
+        ecfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, eval_every=1, eval_trials=eval_trials))
+        run = dataclasses.replace(_ENVS[(task, n, t)], cfg=ecfg, model=spec)
+        samples = env.num_robots * eval_trials * env.episode_length
+        out.append((f"{tag} eval x{eval_trials}", jax.jit(periodic_eval(run)),
+                    (carry.train.params, carry.obs_stats), samples))
     return out
 
 
@@ -164,6 +173,7 @@ def main():
                    help="envs of the per-task figures (terrains are per env: escape 3.8 MiB each)")
     p.add_argument("--task-steps", type=int, default=20)
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--eval-trials", type=int, default=1, help="episodes per robot of the eval piece")
     p.add_argument("--physics-precision", choices=("default", "high", "highest"), default="highest",
                    help="the env's physics matmul precision (EnvConfig.physics_precision)")
     p.add_argument("--threads", type=int, default=8)
@@ -183,7 +193,7 @@ def main():
             jobs.append(("ft", n, t, dtype, pieces))
     jobs += [(task, args.task_envs, args.task_steps, "float32", ["env"]) for task in args.tasks]
     with cf.ThreadPoolExecutor(args.threads) as ex:  # the init/reset compiles overlap too
-        progs = [p for ps in ex.map(lambda j: programs_for(args.robots, *j, args.physics_precision), jobs)
+        progs = [p for ps in ex.map(lambda j: programs_for(args.robots, *j, args.physics_precision, args.eval_trials), jobs)
                  for p in ps]
     print(f"built {len(progs)} programs in {time.perf_counter() - t0:.1f} s; compiling in {args.threads} threads",
           flush=True)

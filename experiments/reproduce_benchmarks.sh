@@ -26,6 +26,8 @@
 #   precision    the template's float32 error against MuJoCo C at JAX's default matmul precision
 #                (TF32 on NVIDIA GPUs) and at highest (the env's default), first 25 robots
 #   physics      MJX's forward stages timed one by one at the training batch (2048 envs)
+#   eval         the periodic evaluation alone (one episode per robot) beside the default iteration,
+#                one process: what --eval-every costs
 #   parity       the learning-parity runs A/B/C/D (experiments/learning_parity.sh; call again
 #                to resume them)
 #   checkpoint   the default run's carry in memory, part by part, and its Orbax checkpoint on disk
@@ -149,6 +151,8 @@ for section in "${sections[@]}"; do
     physics)
       run physics $PY experiments/profile_physics.py --robots "$ROBOTS" --first 0 --last 100 --envs 2048 \
         --repeats 3 --ls-iterations 10 ;;
+    eval) run eval $PY experiments/profile_iteration.py --robots "$ROBOTS" --pieces iteration eval \
+      --dtypes float32 --json "$OUT/eval.json" ;;
     parity) ROBOTS="$ROBOTS" OUT="$OUT/parity" run parity bash experiments/learning_parity.sh ;;
     warp)
       run warp_jax_cb $PY experiments/bench_env.py --robots "$ROBOTS" --envs 2048 --steps 20 --repeats 3 \
