@@ -65,10 +65,12 @@ def train(run: Run, out_dir: Path, *, resume: bool = False, stop_after: int = 0,
     try:
         for it in range(start, end):
             carry, metrics = step(carry)  # dispatched asynchronously
-            if evaluate is not None and (it + 1) % every == 0:
-                metrics = dict(metrics, **evaluate(carry.train.params, carry.obs_stats))
             if pending is not None:
                 rec.write(*pending)  # the previous iteration's metrics, while this one runs
+            # after that write: on a GPU a dispatch can wait for the programs before it (measured: the
+            # evaluation's time landed on the previous row), so each row keeps its own time
+            if evaluate is not None and (it + 1) % every == 0:
+                metrics = dict(metrics, **evaluate(carry.train.params, carry.obs_stats))
             done, pending = it + 1, (it + 1, metrics)
             stop = agree(done == end or time.time() > deadline)
             if done % cfg.train.checkpoint_every == 0 or stop:
