@@ -18,6 +18,10 @@
 # OUT/parity.png and writes its table at equal env steps, OUT/parity.md, with
 # `python -m mmjax.metrics compare`. RUNS="A D" runs a subset (default A B C D; RUNS="A E F" the levers).
 # NGPU=N overrides the number of GPUs found by nvidia-smi (runs are spread over the first N).
+# On one GPU, one run per call (RUNS=A, then RUNS=B, ... with the same OUT) costs about the same
+# card time as four at once (a lone run steps at ~14 000 env steps/s on an H100, four together at
+# ~15 000) and loses less when a lent machine is taken back: A, B and D take ~270 s each with
+# their compile, C about three times as long (BENCHMARKS.md, "B to 35 iterations").
 set -uo pipefail
 cd "$(dirname "$0")/.."
 ROBOTS=${ROBOTS:-../shared/unimals_100/train}
