@@ -140,6 +140,10 @@ for section in "${sections[@]}"; do
       # iteration's), whose trace is ~1/10 of the size
       run trace_reduced $PY experiments/profile_trace.py --robots "$ROBOTS" --trace-rollout-steps 10 --trace-epochs 1 \
         --json "$OUT/trace_reduced_f32.json"
+      # the profile "after": the same reduced iteration with every measured lever (parity run G)
+      run trace_reduced_g $PY experiments/profile_trace.py --robots "$ROBOTS" --trace-rollout-steps 10 --trace-epochs 1 \
+        --json "$OUT/trace_reduced_g.json" -- --model.activation-dtype bfloat16 --model.ffn-impl fused \
+        --env.solver-iterations 4
       run trace $PY experiments/profile_trace.py --robots "$ROBOTS" --json "$OUT/trace_f32.json"
       run trace_bf16 $PY experiments/profile_trace.py --robots "$ROBOTS" --json "$OUT/trace_bf16.json" \
         -- --model.matmul-dtype bfloat16 ;;
