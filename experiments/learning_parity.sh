@@ -21,16 +21,16 @@
 # NGPU=N overrides the number of GPUs found by nvidia-smi (runs are spread over the first N).
 # On one GPU, one run per call (RUNS=A, then RUNS=B, ... with the same OUT) costs about the same
 # card time as four at once (a lone run steps at ~14 000 env steps/s on an H100, four together at
-# ~15 000) and loses less when a lent machine is taken back: A, B and D take ~270 s each with
-# their compile, C about three times as long (BENCHMARKS.md, "B to 35 iterations").
+# ~15 000) and loses less when a lent machine is taken back: B alone took 262 s with its compile
+# (A and D are the same size), C steps about three times slower (BENCHMARKS.md, "B to 35 iterations").
 set -uo pipefail
 cd "$(dirname "$0")/.."
 ROBOTS=${ROBOTS:-../shared/unimals_100/train}
 OUT=${OUT:-runs/parity}
 STOP=${STOP:-35}
 TIME_MIN=${TIME_MIN:-9}
-# the default preset's 10: each evaluation is 1000 sequential steps, ~30 % of a run's device time
-# at 10 (BENCHMARKS.md, "Learning parity on an H100")
+# denser than the presets' 50 (mmjax.config.EVAL_EVERY): a lone evaluation (1000 sequential
+# steps) is ~21 % of a run's device time at 10 on an H100 (BENCHMARKS.md, "B to 35 iterations")
 EVAL_EVERY=${EVAL_EVERY:-10}
 PY=${PYTHON:-python}
 RUNS=${RUNS:-A B C D}
