@@ -61,29 +61,35 @@ def train(run: Run, out_dir: Path, *, resume: bool = False, stop_after: int = 0,
             f"per robot) in {eval_s:.1f} s, beside it; both ready {time.time() - t0:.1f} s after the start")
     rec.start_session(start, total, resume)
 
-    pending, done = None, start  # pending: (iteration, metrics) not yet written
+    # pending: (iteration, metrics, its carry if it is to be checkpointed), written while the next
+    # iteration runs. On a GPU a dispatch returns only once the rollout's while loops have run (their
+    # conditions are read on the host), so every row, checkpointed or not, is written at the same
+    # point of the next iteration and each row's time is one iteration's.
+    pending, done = None, start
     try:
         for it in range(start, end):
             carry, metrics = step(carry)  # dispatched asynchronously
             if pending is not None:
-                rec.write(*pending)  # the previous iteration's metrics, while this one runs
-            # after that write: on a GPU a dispatch can wait for the programs before it (measured: the
-            # evaluation's time landed on the previous row), so each row keeps its own time
+                _flush(rec, *pending)
+            # after that write: the evaluation's dispatch waits too, so its time stays on its own row
             if evaluate is not None and (it + 1) % every == 0:
                 metrics = dict(metrics, **evaluate(carry.train.params, carry.obs_stats))
-            done, pending = it + 1, (it + 1, metrics)
+            done = it + 1
             stop = agree(done == end or time.time() > deadline)
-            if done % cfg.train.checkpoint_every == 0 or stop:
-                rec.write(*pending)
-                pending = None
-                rec.checkpoint(done, carry)
+            pending = (done, metrics, carry if stop or done % cfg.train.checkpoint_every == 0 else None)
             if stop:
                 break
         if pending is not None:
-            rec.write(*pending)
+            _flush(rec, *pending)
     finally:
         rec.close()
     return rec.finish(start, done, total, out)
+
+
+def _flush(rec: Recorder, done: int, metrics, carry) -> None:
+    rec.write(done, metrics)
+    if carry is not None:
+        rec.checkpoint(done, carry)
 
 
 def _in_background(make: Callable[[], Any]) -> Callable[[], tuple[Any, float]]:
