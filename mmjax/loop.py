@@ -9,8 +9,10 @@ others compute in step and write nothing.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import signal
 import sys
 import threading
 import time
@@ -66,24 +68,50 @@ def train(run: Run, out_dir: Path, *, resume: bool = False, stop_after: int = 0,
     # conditions are read on the host), so every row, checkpointed or not, is written at the same
     # point of the next iteration and each row's time is one iteration's.
     pending, done = None, start
-    try:
-        for it in range(start, end):
-            carry, metrics = step(carry)  # dispatched asynchronously
+    with _stop_on_interrupt() as interrupted:
+        try:
+            for it in range(start, end):
+                carry, metrics = step(carry)  # dispatched asynchronously
+                if pending is not None:
+                    _flush(rec, *pending)
+                # after that write: the evaluation's dispatch waits too, so its time stays on its own row
+                if evaluate is not None and (it + 1) % every == 0:
+                    metrics = dict(metrics, **evaluate(carry.train.params, carry.obs_stats))
+                done = it + 1
+                stop = agree(done == end or time.time() > deadline or interrupted.is_set())
+                pending = (done, metrics, carry if stop or done % cfg.train.checkpoint_every == 0 else None)
+                if stop:
+                    break
             if pending is not None:
                 _flush(rec, *pending)
-            # after that write: the evaluation's dispatch waits too, so its time stays on its own row
-            if evaluate is not None and (it + 1) % every == 0:
-                metrics = dict(metrics, **evaluate(carry.train.params, carry.obs_stats))
-            done = it + 1
-            stop = agree(done == end or time.time() > deadline)
-            pending = (done, metrics, carry if stop or done % cfg.train.checkpoint_every == 0 else None)
-            if stop:
-                break
-        if pending is not None:
-            _flush(rec, *pending)
+        finally:
+            rec.close()
+    if interrupted.is_set():
+        out(f"interrupted (Ctrl-C): checkpoint of iteration {done} saved; continue with "
+            f"`python -m mmjax.train --resume {out_dir}`")
+    return dict(rec.finish(start, done, total, out), interrupted=interrupted.is_set())
+
+
+@contextlib.contextmanager
+def _stop_on_interrupt():
+    """An event set by the first Ctrl-C (SIGINT), on which the loop stops as at a time limit:
+    the iteration running finishes, is written and checkpointed. A second Ctrl-C interrupts at
+    once. Off the main thread (where Python cannot take signals) the event is never set."""
+    event = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield event
+        return
+    previous = signal.getsignal(signal.SIGINT)
+
+    def first(signum, frame):
+        event.set()
+        signal.signal(signal.SIGINT, previous)
+
+    signal.signal(signal.SIGINT, first)
+    try:
+        yield event
     finally:
-        rec.close()
-    return rec.finish(start, done, total, out)
+        signal.signal(signal.SIGINT, previous)
 
 
 def _flush(rec: Recorder, done: int, metrics, carry) -> None:

@@ -410,8 +410,13 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     initialize_distributed()
     cli = parse_args(argv)
-    run(cli.config, resume=bool(cli.resume), stop_after=cli.stop_after, time_limit_min=cli.time_limit_min)
-    return 0
+    try:
+        summary = run(cli.config, resume=bool(cli.resume), stop_after=cli.stop_after,
+                      time_limit_min=cli.time_limit_min)
+    except KeyboardInterrupt:  # before the first iteration, or a second Ctrl-C: nothing new to keep
+        print("interrupted (Ctrl-C)", file=sys.stderr)
+        return 130
+    return 130 if summary.get("interrupted") else 0
 
 
 if __name__ == "__main__":

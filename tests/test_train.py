@@ -474,6 +474,32 @@ def test_killed_run_resumes(tmp_path, uninterrupted_run):
     same_rows(ref_rows, rows)
 
 
+def test_ctrl_c_stops_the_run_with_a_checkpoint(tmp_path):
+    """The first Ctrl-C (SIGINT) stops training as a time limit does: the running iteration is
+    written and checkpointed, one line says how to continue, no traceback, exit status 130. The
+    checkpoints come every 4 iterations here, so the stop's own checkpoint is the last one."""
+    out = tmp_path / "run"
+    args = tiny_args(out, KILLED_ITERATIONS)
+    args[args.index("--checkpoint-every") + 1] = "4"
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen([sys.executable, "-m", "mmjax.train", *args], cwd=tmp_path, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 240
+    while not _complete_checkpoints(out) and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.02)
+    assert proc.poll() is None, proc.communicate()[1][-2000:]
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr[-2000:]
+    assert "Traceback" not in stderr, stderr[-2000:]
+    _, rows = read_csv(out / "metrics.csv")
+    last = int(rows[-1]["iteration"])
+    assert [r["iteration"] for r in rows] == list(range(1, last + 1))
+    assert 4 <= last < KILLED_ITERATIONS
+    assert _complete_checkpoints(out)[-1] == last
+    assert f"interrupted (Ctrl-C): checkpoint of iteration {last} saved; continue with" in stdout
+
+
 def test_resume_refuses_changed_run_fields_and_out_reuse(tmp_path, capsys):
     out = tmp_path / "run"
     (out).mkdir()
