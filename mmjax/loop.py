@@ -34,9 +34,9 @@ from mmjax.run import EVAL_COLUMNS, Run, periodic_eval, programs
 def train(run: Run, out_dir: Path, *, resume: bool = False, stop_after: int = 0, time_limit_min: float = 0.0,
           out=print, t_start: float | None = None) -> dict:
     """Train `run` (or continue it from its last checkpoint) in `out_dir` until its last
-    iteration, `stop_after` iterations or `time_limit_min` minutes after `t_start` (the
-    session's start; default now). Returns this session's summary (also appended to
-    OUT/summary.json)."""
+    iteration, `stop_after` iterations, `time_limit_min` minutes after `t_start` (the
+    session's start; default now) or a first Ctrl-C, each stop with a checkpoint. Returns this
+    session's summary (also appended to OUT/summary.json; ``interrupted``: stopped by Ctrl-C)."""
     cfg, total = run.cfg, run.cfg.ppo.num_iterations
     end = total if stop_after <= 0 else min(stop_after, total)
     # from the session's start: on a machine lent for M minutes, setup and compile count too
@@ -64,9 +64,9 @@ def train(run: Run, out_dir: Path, *, resume: bool = False, stop_after: int = 0,
     rec.start_session(start, total, resume)
 
     # pending: (iteration, metrics, its carry if it is to be checkpointed), written while the next
-    # iteration runs. On a GPU a dispatch returns only once the rollout's while loops have run (their
-    # conditions are read on the host), so every row, checkpointed or not, is written at the same
-    # point of the next iteration and each row's time is one iteration's.
+    # iteration runs. On a GPU the dispatch itself can wait (the rollout's while loops read their
+    # conditions on the host), so every row, checkpointed or not, is written at the same point of
+    # the next iteration, and each row's time is one iteration's.
     pending, done = None, start
     with _stop_on_interrupt() as interrupted:
         try:
