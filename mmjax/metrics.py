@@ -7,6 +7,7 @@ its last checkpoint, and TensorBoard is told to purge them too, so a resumed run
 one uninterrupted run.
 
     python -m mmjax.metrics plot OUT      # (re)draws OUT/curve.png from OUT/metrics.csv
+    python -m mmjax.metrics sessions OUT  # a table of the run's sessions (OUT/summary.json)
     python -m mmjax.metrics compare A B --labels a b --out ab.png   # curves, and ab.md: a table
                                                                    # of the runs at equal env steps
 """
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import math
 import sys
 import warnings
@@ -326,12 +328,39 @@ def comparison_table(runs: Sequence[str | Path], labels: Sequence[str] | None = 
     return "\n".join(lines)
 
 
+def sessions_table(run: str | Path) -> str:
+    """A Markdown table of a run's sessions, one row per entry of OUT/summary.json (a first
+    session and each --resume): iterations and env steps at its end, the device, its compile
+    seconds and its seconds after the compile, its median env steps/s and the reference's figure
+    at its end; then a row of totals. What a long run spanning machines records of every resume."""
+    path = Path(run) / "summary.json"
+    if not path.is_file():
+        raise ValueError(f"no summary.json in {run} (it is written when a session ends)")
+    sessions = json.loads(path.read_text())
+    _, rows = read_csv(Path(run) / "metrics.csv")
+    batch = rows[0]["env_steps"] / rows[0]["iteration"] if rows else math.nan
+    num = lambda v, spec: "-" if v is None or not math.isfinite(v) else spec.format(v)  # noqa: E731
+    lines = ["| session | iterations | env steps at its end | device | compile s | training s | env steps/s (median) "
+             "| reference_mean_return at its end |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for i, sess in enumerate(sessions, 1):
+        start, done = sess["iterations"]
+        lines.append(f"| {i} | {start}-{done} | {num(done * batch, '{:,.0f}')} | {sess['device']} "
+                     f"| {num(sess['compile_s'], '{:.1f}')} | {num(sess['session_s'], '{:.1f}')} "
+                     f"| {num(sess['steps_per_s_median'], '{:,.0f}')} | {num(sess['reference_mean_return'], '{:.1f}')} |")
+    total = lambda key: sum(s[key] for s in sessions if s[key] is not None and math.isfinite(s[key]))  # noqa: E731
+    lines.append(f"| all {len(sessions)} | {sessions[0]['iterations'][0]}-{sessions[-1]['iterations'][1]} | | "
+                 f"| {total('compile_s'):.1f} | {total('session_s'):.1f} | | |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     p = argparse.ArgumentParser(prog="python -m mmjax.metrics", description="Plots of training runs.")
     sub = p.add_subparsers(dest="command", required=True)
     one = sub.add_parser("plot", help="redraw OUT_DIR/curve.png")
     one.add_argument("out_dir")
+    sess = sub.add_parser("sessions", help="a table of a run's sessions (the first and every --resume)")
+    sess.add_argument("out_dir")
     many = sub.add_parser("compare", help="mean return of several runs against env steps and time, and a table "
                           "of them at equal env steps (printed and written beside the PNG as .md)")
     many.add_argument("runs", nargs="+", help="training output folders")
@@ -343,13 +372,20 @@ def main(argv: list[str] | None = None) -> int:
     many.add_argument("--endpoint", nargs=2, type=float, metavar=("STEPS", "RETURN"), default=None,
                       help="mark a published figure, e.g. 1e8 3550")
     args = p.parse_args(argv)
-    runs = [args.out_dir] if args.command == "plot" else args.runs
+    runs = [args.out_dir] if args.command in ("plot", "sessions") else args.runs
     missing = [r for r in runs if not (Path(r) / "metrics.csv").is_file()]
     if missing:
         print(f"error: no metrics.csv in {', '.join(map(str, missing))}", file=sys.stderr)
         return 2
     if args.command == "plot":
         print(plot_curve(args.out_dir))
+        return 0
+    if args.command == "sessions":
+        try:
+            print(sessions_table(args.out_dir))
+        except ValueError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
         return 0
     try:
         table = comparison_table(args.runs, args.labels)

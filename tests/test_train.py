@@ -387,7 +387,12 @@ def test_output_layout_and_resume_equals_uninterrupted(tmp_path):
     same_rows(rows, split_rows)
     assert [s["iterations"] for s in json.loads((split / "summary.json").read_text())] == [[0, n], [n, n + m]]
 
-    from mmjax.metrics import main as metrics_main
+    from mmjax.metrics import main as metrics_main, sessions_table
+
+    table = [[c.strip() for c in line.strip("|").split("|")] for line in sessions_table(split).splitlines()[2:]]
+    assert [row[:3] for row in table] == [["1", f"0-{n}", f"{64 * n:,}"], ["2", f"{n}-{n + m}", f"{64 * (n + m):,}"],
+                                          ["all 2", f"0-{n + m}", ""]]
+    assert metrics_main(["sessions", str(split)]) == 0
 
     png = tmp_path / "compare.png"
     assert metrics_main(["compare", str(full), str(split), "--labels", "full", "split", "--out", str(png)]) == 0
