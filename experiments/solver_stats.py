@@ -127,6 +127,37 @@ def print_mjx_table(counts: np.ndarray) -> None:
               f"{loop.mean():.2f} / {loop.max()} | {loop.mean() / counts.mean():.2f} |")
 
 
+def compaction_work(counts: np.ndarray, first: int, chunk: int) -> float:
+    """The solver work of a loop that stops per env, as a fraction of the batched loop's: every
+    env runs the first ``first`` iterations together, then the envs still running are gathered
+    (in env order) into chunks of ``chunk`` envs, each chunk looping until its own slowest env
+    has converged. Work is counted in env-iterations (the batched loop: every env for as many
+    iterations as the slowest one). Gathers and scatters, and chunks too small to fill the
+    device, are not counted, so this bounds the gain from above."""
+    substeps, n = counts.shape
+    batched = n * counts.max(axis=1).sum()
+    work = n * np.minimum(counts.max(axis=1), first).sum()
+    for row in counts:
+        left = row[row > first] - first
+        for i in range(0, len(left), chunk):
+            work += chunk * left[i:i + chunk].max()
+    return float(work / batched)
+
+
+def print_compaction_table(counts: np.ndarray, firsts=(2, 3, 4, 5, 6), chunks=(32, 128, 256, 512)) -> None:
+    """`compaction_work` for a grid of (first, chunk), and the share of envs still running."""
+    n = counts.shape[1]
+    print("\nA loop that stops per env (all envs for the first k iterations, then the envs still running in "
+          "chunks): its solver work as a fraction of the batched loop's (env-iterations; an upper bound of the gain)")
+    print("| first k | envs still running after k (mean / max per substep) | "
+          + " | ".join(f"chunks of {c}" for c in chunks if c < n) + " |")
+    print("| --- | --- | " + " | ".join("---" for c in chunks if c < n) + " |")
+    for k in firsts:
+        running = (counts > k).sum(axis=1)
+        cells = " | ".join(f"{compaction_work(counts, k, c):.2f}" for c in chunks if c < n)
+        print(f"| {k} | {running.mean():.0f} / {running.max()} of {n} | {cells} |")
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--robots", required=True, help="folder with xml/NAME.xml")
@@ -136,7 +167,15 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--mjx-envs", type=int, default=0,
                    help="count MJX's batched solver loop on the padded template with this many envs instead")
+    p.add_argument("--save-counts", default=None, help="with --mjx-envs: write the (substeps, envs) counts to this .npy")
+    p.add_argument("--from-counts", default=None, help="read counts saved by --save-counts instead of running")
     args = p.parse_args(argv)
+    if args.from_counts:
+        counts = np.load(args.from_counts)
+        print(f"counts of {counts.shape[1]} envs x {counts.shape[0]} substeps from {args.from_counts}")
+        print_mjx_table(counts)
+        print_compaction_table(counts)
+        return 0
     if args.episodes < 1 or args.steps < 1 or args.mjx_envs < 0:
         raise SystemExit("--episodes and --steps must be positive, --mjx-envs not negative")
     robots = load_robot_dir(args.robots, limit=args.limit)
@@ -148,6 +187,9 @@ def main(argv=None) -> int:
               f"{args.steps} control steps ({counts.shape[0]} substeps) from a reset, MJX on "
               f"{jax.default_backend()}, jax {jax.__version__}")
         print_mjx_table(counts)
+        print_compaction_table(counts)
+        if args.save_counts:
+            np.save(args.save_counts, counts)
         return 0
     rng = np.random.default_rng(args.seed)
     niter, neval = zip(*(robot_counts(r, args.episodes, args.steps, rng) for r in robots))

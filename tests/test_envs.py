@@ -568,3 +568,16 @@ def test_line_search_cap_covers_what_mujoco_c_needs(robots):
         niter, neval = mod.robot_counts(robot, episodes=1, steps=100, rng=np.random.default_rng(0))
         assert len(niter) == 100 * mod.FRAME_SKIP and niter.max() >= 1  # contacts: the solver ran
         assert 1 <= neval.max() <= EnvConfig().ls_iterations
+
+
+def test_compaction_work_counts_env_iterations_on_a_hand_case():
+    """experiments/solver_stats.py's bound for a solver loop that stops per env: 4 envs needing
+    1, 5, 2 and 8 iterations, which the batched loop runs 8 times each (32 env-iterations)."""
+    mod = load_script("solver_stats")
+    counts = np.array([[1, 5, 2, 8]])
+    # all 4 for 2 iterations (8), then the two still running (3 and 6 more) as one chunk of 2: 2 x 6
+    assert mod.compaction_work(counts, first=2, chunk=2) == (8 + 12) / 32
+    assert mod.compaction_work(counts, first=2, chunk=1) == (8 + 3 + 6) / 32  # each alone
+    assert mod.compaction_work(counts, first=8, chunk=2) == 1.0  # nothing left after the first phase
+    # a second substep where every env needs 1: the batched loop runs 1 (4 env-iterations)
+    assert mod.compaction_work(np.array([[1, 5, 2, 8], [1, 1, 1, 1]]), first=2, chunk=2) == (8 + 12 + 4) / 36
