@@ -132,10 +132,13 @@ def compaction_work(counts: np.ndarray, first: int, chunk: int) -> float:
     env runs the first ``first`` iterations together, then the envs still running are gathered
     (in env order) into chunks of ``chunk`` envs, each chunk looping until its own slowest env
     has converged. Work is counted in env-iterations (the batched loop: every env for as many
-    iterations as the slowest one). Gathers and scatters, and chunks too small to fill the
-    device, are not counted, so this bounds the gain from above."""
+    iterations as the slowest one); chunks have a fixed size (static shapes), so the last one of
+    a substep is counted full. Gathers and scatters, and chunks too small to fill the device,
+    are not counted, so this bounds the gain from above."""
     substeps, n = counts.shape
     batched = n * counts.max(axis=1).sum()
+    if batched == 0:  # no substep ran the solver
+        return 1.0
     work = n * np.minimum(counts.max(axis=1), first).sum()
     for row in counts:
         left = row[row > first] - first

@@ -30,6 +30,9 @@ from mmjax.finetune import init_from_checkpoint
 from mmjax.metrics import MetricsLogger, flatten_metrics, plot_curve
 from mmjax.run import EVAL_COLUMNS, Run, periodic_eval, programs
 
+# Why the loop stops after an iteration, agreed by every process (`agree`).
+_GO_ON, _END, _TIME_LIMIT, _CTRL_C = 0, 1, 2, 3
+
 
 def train(run: Run, out_dir: Path, *, resume: bool = False, stop_after: int = 0, time_limit_min: float = 0.0,
           out=print, t_start: float | None = None) -> dict:
@@ -66,8 +69,9 @@ def train(run: Run, out_dir: Path, *, resume: bool = False, stop_after: int = 0,
     # pending: (iteration, metrics, its carry if it is to be checkpointed), written while the next
     # iteration runs. On a GPU the dispatch itself can wait (the rollout's while loops read their
     # conditions on the host), so every row, checkpointed or not, is written at the same point of
-    # the next iteration, and each row's time is one iteration's.
-    pending, done = None, start
+    # the next iteration, and each row's time is one iteration's. (A process killed in that
+    # dispatch loses the pending checkpoint too: the previous one is at most checkpoint_every older.)
+    pending, done, why = None, start, _GO_ON
     with _stop_on_interrupt() as interrupted:
         try:
             for it in range(start, end):
@@ -78,7 +82,9 @@ def train(run: Run, out_dir: Path, *, resume: bool = False, stop_after: int = 0,
                 if evaluate is not None and (it + 1) % every == 0:
                     metrics = dict(metrics, **evaluate(carry.train.params, carry.obs_stats))
                 done = it + 1
-                stop = agree(done == end or time.time() > deadline or interrupted.is_set())
+                why = agree(_END if done == end else _TIME_LIMIT if time.time() > deadline
+                            else _CTRL_C if interrupted.is_set() else _GO_ON)
+                stop = why != _GO_ON
                 pending = (done, metrics, carry if stop or done % cfg.train.checkpoint_every == 0 else None)
                 if stop:
                     break
@@ -86,22 +92,24 @@ def train(run: Run, out_dir: Path, *, resume: bool = False, stop_after: int = 0,
                 _flush(rec, *pending)
         finally:
             rec.close()
-    if interrupted.is_set():
+    if why == _CTRL_C:
         out(f"interrupted (Ctrl-C): checkpoint of iteration {done} saved; continue with "
             f"`python -m mmjax.train --resume {out_dir}`")
-    return dict(rec.finish(start, done, total, out), interrupted=interrupted.is_set())
+    return rec.finish(start, done, total, out, interrupted=why == _CTRL_C)
+
 
 
 @contextlib.contextmanager
 def _stop_on_interrupt():
     """An event set by the first Ctrl-C (SIGINT), on which the loop stops as at a time limit:
     the iteration running finishes, is written and checkpointed. A second Ctrl-C interrupts at
-    once. Off the main thread (where Python cannot take signals) the event is never set."""
+    once. Off the main thread (where Python cannot take signals), or where SIGINT is ignored (a
+    job started in the background by a script), the event is never set."""
     event = threading.Event()
-    if threading.current_thread() is not threading.main_thread():
+    previous = signal.getsignal(signal.SIGINT) if threading.current_thread() is threading.main_thread() else None
+    if previous is None or previous is signal.SIG_IGN:  # off the main thread, not set from Python, or ignored
         yield event
         return
-    previous = signal.getsignal(signal.SIGINT)
 
     def first(signum, frame):
         event.set()
@@ -221,7 +229,7 @@ class Recorder:
             if part is not None:
                 part.close()
 
-    def finish(self, start: int, done: int, total: int, out) -> dict:
+    def finish(self, start: int, done: int, total: int, out, interrupted: bool = False) -> dict:
         session_s = time.time() - self.session_t0
         steady = self.rates[1:] if len(self.rates) > 1 else self.rates
         summary = {
@@ -234,6 +242,7 @@ class Recorder:
             "reference_mean_return": self.last_row.get("reference_mean_return"),
             "mean_return": self.last_row.get("mean_return"),
             "finished": done >= total,
+            "interrupted": interrupted,
         }
         if not self.main:
             return summary
@@ -258,13 +267,13 @@ def _fmt(x) -> str:
     return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.2f}"
 
 
-def agree(stop: bool) -> bool:
+def agree(decision: int) -> int:
     """Process 0's decision, on every process (multi-host runs only): a time limit read from
-    each host's own clock could otherwise stop one host's loop while the others wait in the
-    next iteration's collectives."""
+    each host's own clock, or a Ctrl-C that reached one host, could otherwise stop one host's
+    loop while the others wait in the next iteration's collectives."""
     if jax.process_count() == 1:
-        return stop
-    return bool(multihost_utils.broadcast_one_to_all(np.asarray(stop)))
+        return decision
+    return int(multihost_utils.broadcast_one_to_all(np.asarray(decision, np.int32)))
 
 
 def sync(name: str) -> None:

@@ -337,6 +337,8 @@ def sessions_table(run: str | Path) -> str:
     if not path.is_file():
         raise ValueError(f"no summary.json in {run} (it is written when a session ends)")
     sessions = json.loads(path.read_text())
+    if not sessions:
+        raise ValueError(f"no sessions in {path}")
     _, rows = read_csv(Path(run) / "metrics.csv")
     batch = rows[0]["env_steps"] / rows[0]["iteration"] if rows else math.nan
     num = lambda v, spec: "-" if v is None or not math.isfinite(v) else spec.format(v)  # noqa: E731

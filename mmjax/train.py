@@ -414,7 +414,8 @@ def main(argv: list[str] | None = None) -> int:
         summary = run(cli.config, resume=bool(cli.resume), stop_after=cli.stop_after,
                       time_limit_min=cli.time_limit_min)
     except KeyboardInterrupt:  # before the first iteration, or a second Ctrl-C: nothing new to keep
-        print("interrupted (Ctrl-C)", file=sys.stderr)
+        print("interrupted (Ctrl-C); --resume continues from the run's last complete checkpoint, if any",
+              file=sys.stderr)
         return 130
     return 130 if summary.get("interrupted") else 0
 

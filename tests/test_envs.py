@@ -578,6 +578,7 @@ def test_compaction_work_counts_env_iterations_on_a_hand_case():
     # all 4 for 2 iterations (8), then the two still running (3 and 6 more) as one chunk of 2: 2 x 6
     assert mod.compaction_work(counts, first=2, chunk=2) == (8 + 12) / 32
     assert mod.compaction_work(counts, first=2, chunk=1) == (8 + 3 + 6) / 32  # each alone
+    assert mod.compaction_work(counts, first=2, chunk=3) == (8 + 3 * 6) / 32  # a chunk is counted full
     assert mod.compaction_work(counts, first=8, chunk=2) == 1.0  # nothing left after the first phase
     # a second substep where every env needs 1: the batched loop runs 1 (4 env-iterations)
     assert mod.compaction_work(np.array([[1, 5, 2, 8], [1, 1, 1, 1]]), first=2, chunk=2) == (8 + 12 + 4) / 36

@@ -503,6 +503,7 @@ def test_ctrl_c_stops_the_run_with_a_checkpoint(tmp_path):
     assert 4 <= last < KILLED_ITERATIONS
     assert _complete_checkpoints(out)[-1] == last
     assert f"interrupted (Ctrl-C): checkpoint of iteration {last} saved; continue with" in stdout
+    assert json.loads((out / "summary.json").read_text())[-1]["interrupted"]
 
 
 def test_resume_refuses_changed_run_fields_and_out_reuse(tmp_path, capsys):
