@@ -150,14 +150,15 @@ def compaction_work(counts: np.ndarray, first: int, chunk: int) -> float:
 def print_compaction_table(counts: np.ndarray, firsts=(2, 3, 4, 5, 6), chunks=(32, 128, 256, 512)) -> None:
     """`compaction_work` for a grid of (first, chunk), and the share of envs still running."""
     n = counts.shape[1]
+    chunks = [c for c in chunks if c < n]
     print("\nA loop that stops per env (all envs for the first k iterations, then the envs still running in "
           "chunks): its solver work as a fraction of the batched loop's (env-iterations; an upper bound of the gain)")
     print("| first k | envs still running after k (mean / max per substep) | "
-          + " | ".join(f"chunks of {c}" for c in chunks if c < n) + " |")
-    print("| --- | --- | " + " | ".join("---" for c in chunks if c < n) + " |")
+          + " | ".join(f"chunks of {c}" for c in chunks) + " |")
+    print("| --- | --- | " + " | ".join("---" for c in chunks) + " |")
     for k in firsts:
         running = (counts > k).sum(axis=1)
-        cells = " | ".join(f"{compaction_work(counts, k, c):.2f}" for c in chunks if c < n)
+        cells = " | ".join(f"{compaction_work(counts, k, c):.2f}" for c in chunks)
         print(f"| {k} | {running.mean():.0f} / {running.max()} of {n} | {cells} |")
 
 

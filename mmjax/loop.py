@@ -98,7 +98,6 @@ def train(run: Run, out_dir: Path, *, resume: bool = False, stop_after: int = 0,
     return rec.finish(start, done, total, out, interrupted=why == _CTRL_C)
 
 
-
 @contextlib.contextmanager
 def _stop_on_interrupt():
     """An event set by the first Ctrl-C (SIGINT), on which the loop stops as at a time limit:

@@ -297,6 +297,11 @@ def plot_comparison(runs: Sequence[str | Path], path: str | Path, labels: Sequen
     return Path(path)
 
 
+def _cell(v, spec: str = "{:.1f}") -> str:
+    """A table cell: ``v`` formatted, "-" where it is not defined (None or not finite)."""
+    return "-" if v is None or not math.isfinite(v) else spec.format(v)
+
+
 def comparison_table(runs: Sequence[str | Path], labels: Sequence[str] | None = None) -> str:
     """A Markdown table of several runs at equal env steps: the largest ``env_steps`` every run
     has reached, each run read at its last row up to it. Columns: the reference's training figure
@@ -309,20 +314,19 @@ def comparison_table(runs: Sequence[str | Path], labels: Sequence[str] | None = 
     if empty:
         raise ValueError(f"no iterations in {', '.join(empty)}")
     at = min(max(row["env_steps"] for row in rows) for _, rows in tables)
-    fmt = lambda v, spec="{:.1f}": "-" if not math.isfinite(v) else spec.format(v)  # noqa: E731
     lines = [f"At {int(at):,} env steps (the furthest all runs reached):", "",
              "| run | iteration | reference_mean_return | eval_return (at env steps) | NaN resets per iteration "
              "| env steps/s (median) |", "| --- | --- | --- | --- | --- | --- |"]
     for label, (header, rows) in zip(labels, tables):
         upto = [row for row in rows if row["env_steps"] <= at]
         last = upto[-1]
-        ref = fmt(last.get("reference_mean_return", math.nan)) if "reference_mean_return" in header else "n/a"
+        ref = _cell(last.get("reference_mean_return", math.nan)) if "reference_mean_return" in header else "n/a"
         evals = [row for row in upto if math.isfinite(row.get("eval_return", math.nan))]
         ev = (f"{evals[-1]['eval_return']:.1f} ({int(evals[-1]['env_steps']):,})" if evals
               else ("-" if "eval_return" in header else "n/a"))
-        nan = fmt(float(np.mean([row["info_nan_reset"] for row in upto])), "{:.2f}") \
+        nan = _cell(float(np.mean([row["info_nan_reset"] for row in upto])), "{:.2f}") \
             if "info_nan_reset" in header else "n/a"
-        speed = fmt(float(np.nanmedian([row.get("steps_per_s", math.nan) for row in upto])), "{:,.0f}") \
+        speed = _cell(float(np.nanmedian([row.get("steps_per_s", math.nan) for row in upto])), "{:,.0f}") \
             if "steps_per_s" in header else "n/a"
         lines.append(f"| {label} | {int(last['iteration'])} | {ref} | {ev} | {nan} | {speed} |")
     return "\n".join(lines)
@@ -341,14 +345,13 @@ def sessions_table(run: str | Path) -> str:
         raise ValueError(f"no sessions in {path}")
     _, rows = read_csv(Path(run) / "metrics.csv")
     batch = rows[0]["env_steps"] / rows[0]["iteration"] if rows else math.nan
-    num = lambda v, spec: "-" if v is None or not math.isfinite(v) else spec.format(v)  # noqa: E731
     lines = ["| session | iterations | env steps at its end | device | compile s | training s | env steps/s (median) "
              "| reference_mean_return at its end |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for i, sess in enumerate(sessions, 1):
         start, done = sess["iterations"]
-        lines.append(f"| {i} | {start}-{done} | {num(done * batch, '{:,.0f}')} | {sess['device']} "
-                     f"| {num(sess['compile_s'], '{:.1f}')} | {num(sess['session_s'], '{:.1f}')} "
-                     f"| {num(sess['steps_per_s_median'], '{:,.0f}')} | {num(sess['reference_mean_return'], '{:.1f}')} |")
+        lines.append(f"| {i} | {start}-{done} | {_cell(done * batch, '{:,.0f}')} | {sess['device']} "
+                     f"| {_cell(sess['compile_s'])} | {_cell(sess['session_s'])} "
+                     f"| {_cell(sess['steps_per_s_median'], '{:,.0f}')} | {_cell(sess['reference_mean_return'])} |")
     total = lambda key: sum(s[key] for s in sessions if s[key] is not None and math.isfinite(s[key]))  # noqa: E731
     lines.append(f"| all {len(sessions)} | {sessions[0]['iterations'][0]}-{sessions[-1]['iterations'][1]} | | "
                  f"| {total('compile_s'):.1f} | {total('session_s'):.1f} | | |")

@@ -423,6 +423,19 @@ def _complete_checkpoints(out: Path) -> list[int]:
 KILLED_ITERATIONS = 30
 
 
+def _running_after_first_checkpoint(out: Path, args: list[str], cwd: Path) -> tuple[subprocess.Popen, dict]:
+    """`python -m mmjax.train ARGS` (writing to `out`) started in its own process and returned,
+    with its environment, once its first checkpoint is complete; it is still running then."""
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen([sys.executable, "-m", "mmjax.train", *args], cwd=cwd, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 240
+    while not _complete_checkpoints(out) and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.02)
+    assert proc.poll() is None, proc.communicate()[1][-2000:]
+    return proc, env
+
+
 @pytest.fixture(scope="module", autouse=True)
 def uninterrupted_run(tmp_path_factory, request):
     """The uninterrupted run that `test_killed_run_resumes` compares with, started with the
@@ -446,17 +459,10 @@ def test_killed_run_resumes(tmp_path, uninterrupted_run):
     are those of an uninterrupted run."""
     iterations = KILLED_ITERATIONS
     out = tmp_path / "run"
-    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    cmd = [sys.executable, "-m", "mmjax.train", *tiny_args(out, iterations)]
-    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline = time.time() + 240
-    while not _complete_checkpoints(out) and proc.poll() is None and time.time() < deadline:
-        time.sleep(0.05)
-    assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+    proc, env = _running_after_first_checkpoint(out, tiny_args(out, iterations), tmp_path)
     time.sleep(np.random.default_rng().uniform(0.0, 1.0))
     proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    proc.stderr.close()
+    proc.communicate()
     done = _complete_checkpoints(out)
     assert done and done[-1] < iterations, done
     # A save killed midway leaves an Orbax temporary folder; it must be ignored.
@@ -486,13 +492,7 @@ def test_ctrl_c_stops_the_run_with_a_checkpoint(tmp_path):
     out = tmp_path / "run"
     args = tiny_args(out, KILLED_ITERATIONS)
     args[args.index("--checkpoint-every") + 1] = "4"
-    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.Popen([sys.executable, "-m", "mmjax.train", *args], cwd=tmp_path, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 240
-    while not _complete_checkpoints(out) and proc.poll() is None and time.time() < deadline:
-        time.sleep(0.02)
-    assert proc.poll() is None, proc.communicate()[1][-2000:]
+    proc, _ = _running_after_first_checkpoint(out, args, tmp_path)
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130, stderr[-2000:]
