@@ -20,6 +20,10 @@ Variants (levers of the design note), each a row of the table:
     solverN      the padded template with N solver iterations and the env's line-search cap
                  (10): the pair of ls10 (under vmap the solver loop runs until the batch's
                  slowest env has converged; ``solver_stats.py --mjx-envs`` counts how far that is)
+    capexact     ls10 with the contact cap "exact" (`--env.max-contacts exact`: only ghost contacts
+                 dropped, exact; see mmjax/template.py): the pair of ls10
+    capN         ls10 keeping the N nearest contacts per env (`--env.max-contacts N`; exact only
+                 while no more than N are near at once)
     nativeiterN  the baseline with the same solver setting
     nativelsN    the baseline with N line-search iterations (the fair pair of lsN)
     bucketsG     G templates (robots split by the number of torso children, as equal as it
@@ -244,6 +248,10 @@ def main():
                 c, f, t, bad = bench_template(template, n, args.steps, args.repeats)
             elif v == "nocap":
                 c, f, t, bad = bench_template(build_template(robots, cap_self_pairs=False), n, args.steps, args.repeats)
+            elif v.startswith("cap"):
+                cap = "exact" if v == "capexact" else int(v[3:])
+                c, f, t, bad = bench_template(build_template(robots, max_contacts=cap), n, args.steps, args.repeats,
+                                              ls_iterations=10)
             elif v.startswith("ls"):
                 c, f, t, bad = bench_template(template, n, args.steps, args.repeats, ls_iterations=int(v[2:]))
             elif v.startswith("solver"):

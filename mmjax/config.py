@@ -276,6 +276,16 @@ class EnvConfig:
     that, and changes what is computed where an env would need more (BENCHMARKS.md, "The solver
     loop under vmap")."""
 
+    max_contacts: int | Literal["exact"] | None = None
+    """Contacts kept per env and physics step, the nearest ones (MJX's ``max_contact_points``,
+    the template's contact cap: `mmjax.template`). None keeps every contact of every pair of the
+    template; most involve ghost geoms, which never touch, yet each is a set of constraint rows
+    the solver works through. "exact" keeps as many as the pairs among one robot's own geoms can
+    make (the worst robot), so only ghost contacts are dropped and nothing computed changes but
+    the order of sums. An integer N keeps N, which changes the physics only where more than N
+    contacts are near at once (``info['contact_cap_reached']`` counts the steps where every kept
+    contact was within its margin). JAX backend only."""
+
     spread_phases: bool = False
     """Start every env at a random point of its first episode's time limit: the first episode
     of env i may last only ``episode_length - o_i`` steps, o_i ~ Uniform{0, ..., episode_length - 1}.
@@ -351,6 +361,12 @@ class EnvConfig:
             out.append(f"--env.max-terrain-resets must be >= 1 (got {self.max_terrain_resets})")
         if self.solver_iterations is not None and self.solver_iterations < 1:
             out.append(f"--env.solver-iterations must be >= 1 (got {self.solver_iterations})")
+        if self.max_contacts is not None and self.max_contacts != "exact" and (
+                isinstance(self.max_contacts, bool) or not isinstance(self.max_contacts, int) or self.max_contacts < 1):
+            out.append(f"--env.max-contacts must be 'exact', an integer >= 1 or None (got {self.max_contacts!r})")
+        if self.max_contacts is not None and self.physics_backend != "jax":
+            out.append("--env.max-contacts is MJX's JAX-backend contact cap; the Warp backend sizes its own "
+                       "contact buffer (leave it None there)")
         return out
 
 

@@ -517,6 +517,18 @@ def _print_table(results: list[RobotResult], summary: dict, wall: float, backend
 
 
 @reports_user_errors
+def _max_contacts(text: str) -> int | str:
+    if text == "exact":
+        return text
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"'exact' or a positive integer (got {text!r})")
+    return n
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m mmjax.template", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -535,6 +547,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--solver-iterations", type=int, default=None,
                    help="cap the template's solver iterations (MuJoCo's default is 100; the env's --env.solver-iterations)")
     p.add_argument("--drop-exclusions", action="store_true", help="the reference's contact rule")
+    p.add_argument("--max-contacts", type=_max_contacts, default=None,
+                   help="cap the contacts per env: 'exact' or N (the env's --env.max-contacts; default: no cap)")
     p.add_argument("--physics-precision", choices=("default", "high", "highest"), default="highest",
                    help="matmul precision of the float32 figures (the env's setting; default = JAX's, TF32 on GPUs)")
     p.add_argument("--backend", choices=physics.BACKENDS, default="jax",
@@ -558,7 +572,7 @@ def _run(args, out) -> int:
     t0 = time.time()
     robots = load_robot_dir(args.robot_dir, limit=args.limit, max_limbs=getattr(args, "max_limbs", 12))
     template = build_template(robots, keep_exclusions=not getattr(args, "drop_exclusions", False),
-                              progress=not args.json)
+                              max_contacts=getattr(args, "max_contacts", None), progress=not args.json)
     summary = template.summary()
     if args.command == "info":
         print(json.dumps(summary, indent=2) if args.json else "\n".join(f"{k}: {v}" for k, v in summary.items()),

@@ -227,6 +227,16 @@ def _warp_capacity(template: Template) -> tuple[int, int]:
     return max(ncon, 1), max(nefc, 1)
 
 
+def contact_cap_reached(template: Template, data: mjx.Data) -> jax.Array:
+    """(N,) bool: the template's contact cap (``max_contact_points``) was full at the last
+    physics substep, i.e. every contact it kept was within its margin, so nearer-than-margin
+    contacts may have been dropped. False everywhere without a cap."""
+    if template.layout.max_contact_points is None:
+        return jnp.zeros(data.qpos.shape[:1], bool)
+    c = data._impl.contact
+    return jnp.all(c.dist < c.includemargin, axis=-1)
+
+
 def select(mask: jax.Array, a: mjx.Data, b: mjx.Data) -> mjx.Data:
     """Per env, ``a`` where ``mask`` (N,) else ``b``: MJX's ``Data.where`` under the envs' vmap
     (on Warp the shared contact buffer is ``b``'s: every step rewrites it before reading it)."""

@@ -35,6 +35,16 @@ slot with the floor, plus the union over robots of their self-collision pairs in
 A pair is switched off for robot k with a large negative ``pair_margin`` (traced), so it never
 becomes an active constraint.
 
+Contact cap (optional, ``max_contacts``): MJX gives every pair of the template its contacts'
+constraint rows on every step, active or not, so the solver works on the template's union of
+contacts where one robot touches with a few. MJX's
+``max_contact_points`` keeps, per step and env, only the nearest contacts (by distance, after
+collision). ``"exact"`` sets it to the most contacts the pairs among one robot's own geoms can
+make (the worst robot): every dropped contact then involves a ghost geom, which never touches,
+so nothing computed changes but the order of sums. An integer keeps that many, which is exact
+while no more than that many contacts are near at once (`contact_cap_reached` says when the cap
+was full).
+
 Terrain (optional, ``TerrainGeom``): one world height-field geom ``terrain`` (asset ``terrain``,
 data all zeros in the template; the env writes each env's own elevation data into the traced
 ``hfield_data`` per episode) with one explicit pair per slot, ``terrain:g{s}``, active exactly
@@ -50,13 +60,15 @@ from __future__ import annotations
 
 import dataclasses
 import sys
-from typing import Sequence
+from typing import Literal, Sequence
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 from mujoco import mjx
+from mujoco.mjx._src import collision_driver
+from mujoco.mjx._src.types import GeomType
 from scipy.optimize import linear_sum_assignment
 from tqdm import tqdm
 
@@ -194,6 +206,8 @@ class TemplateLayout:
     # (ghosts sit 100 + 10 s m above their bodies), farther than any two geoms of one robot,
     # so the nearest ``cap`` pairs always include all of the robot's own: exact.
     max_geom_pairs: int | None = None
+    # MJX's ``max_contact_points`` (see the module docstring's contact cap); None: every contact
+    max_contact_points: int | None = None
 
     @property
     def num_slots(self) -> int:
@@ -208,6 +222,7 @@ def make_layout(
     max_limbs: int = MAX_LIMBS,
     terrain: TerrainGeom | None = None,
     cap_self_pairs: bool = True,
+    max_contacts: int | Literal["exact"] | None = None,
 ) -> TemplateLayout:
     tree = merge_trees(robots)
     letters: list[set] = [set() for _ in range(tree.num_slots)]
@@ -223,6 +238,11 @@ def make_layout(
         both = [(a, b) for a, b in pairs if a in real and b in real]
         with_torso = sum(1 for a, _ in both if a == 0)  # sphere-capsule group; the rest capsule-capsule
         cap = max(cap, with_torso, len(both) - with_torso)
+    if max_contacts == "exact":
+        max_contacts = robot_contacts(tree.slot_of, pairs, terrain is not None)
+    elif max_contacts is not None and (isinstance(max_contacts, bool) or not isinstance(max_contacts, int)
+                                       or max_contacts < 1):
+        raise TemplateError(f"max_contacts must be 'exact', a positive integer or None (got {max_contacts!r})")
     return TemplateLayout(
         tree=tree,
         letters=tuple(tuple(x for x in LETTERS if x in ls) for ls in letters),
@@ -232,7 +252,30 @@ def make_layout(
         max_limbs=max_limbs,
         terrain=terrain,
         max_geom_pairs=max(cap, 1) if cap_self_pairs else None,
+        max_contact_points=max_contacts,
     )
+
+
+def contacts_per_pair(t1: GeomType, t2: GeomType) -> int:
+    """How many contacts MJX's collider for geoms of these types returns for one pair."""
+    return collision_driver._COLLISION_FUNC[tuple(sorted((t1, t2)))].ncon
+
+
+def robot_contacts(slot_of: Sequence[Sequence[int]], self_pairs, terrain: bool) -> int:
+    """The most contacts that pairs among one robot's own geoms can return at once, over the
+    robots (``slot_of``: each robot's slots): its geoms with the ground, and the template's
+    self pairs with both geoms its own (switched off or not: a switched-off pair's contact is
+    still a candidate for the nearest). Every other contact has a ghost geom, 7 m or more from
+    its partner (ghosts sit 100 + 10 s m above their bodies), farther than any of these."""
+    ground = GeomType.HFIELD if terrain else GeomType.PLANE
+    geom = lambda s: GeomType.SPHERE if s == 0 else GeomType.CAPSULE  # noqa: E731  the torso's sphere
+    most = 0
+    for slots in slot_of:
+        real = set(slots)
+        n = sum(contacts_per_pair(ground, geom(s)) for s in real)
+        n += sum(contacts_per_pair(geom(a), geom(b)) for a, b in self_pairs if a in real and b in real)
+        most = max(most, n)
+    return max(most, 1)
 
 
 def template_mjcf(layout: TemplateLayout, robot: Robot | None, slots: Sequence[int] | None) -> str:
@@ -250,8 +293,10 @@ def template_mjcf(layout: TemplateLayout, robot: Robot | None, slots: Sequence[i
         lines.append(
             f'  <asset><hfield name="terrain" nrow="{ter.nrow}" ncol="{ter.ncol}" size="{_f(ter.size)}"/></asset>'
         )
-    if layout.max_geom_pairs is not None:
-        lines.append(f'  <custom><numeric name="max_geom_pairs" data="{layout.max_geom_pairs}"/></custom>')
+    numerics = [(name, v) for name, v in [("max_geom_pairs", layout.max_geom_pairs),
+                                          ("max_contact_points", layout.max_contact_points)] if v is not None]
+    if numerics:
+        lines.append("  <custom>" + "".join(f'<numeric name="{n}" data="{v}"/>' for n, v in numerics) + "</custom>")
     hidden = ' rgba="0 0 0 0"' if ter is not None else ""  # with a terrain: no pairs, not drawn
     lines += [
         "  <worldbody>",
@@ -502,6 +547,7 @@ class Template:
             "floor_pairs": self.layout.num_slots,
             "self_pairs": len(self.layout.self_pairs),
             "max_geom_pairs": self.layout.max_geom_pairs,
+            "max_contact_points": self.layout.max_contact_points,
             "robot_bodies_mean": float(np.mean([len(r.limbs) for r in robots])),
             "robot_dofs_mean": float(np.mean([r.dof for r in robots])),
             "robot_pairs_mean": float(
@@ -541,6 +587,7 @@ def build_template(
     progress: bool = False,
     terrain: TerrainGeom | None = None,
     cap_self_pairs: bool = True,
+    max_contacts: int | Literal["exact"] | None = None,
 ) -> Template:
     """Merges the robots into one template, compiles each into its shape with MuJoCo, checks
     that the static fields agree, and stacks the numeric fields into (K, ...) tables."""
@@ -553,7 +600,7 @@ def build_template(
     if layout is None:
         layout = make_layout(
             robots, ground_z=ground_z, keep_exclusions=keep_exclusions, max_limbs=max_limbs, terrain=terrain,
-            cap_self_pairs=cap_self_pairs,
+            cap_self_pairs=cap_self_pairs, max_contacts=max_contacts,
         )
     iterator = tqdm(zip(robots, layout.tree.slot_of), total=len(robots), desc="compiling robots into the template",
                     file=sys.stderr, disable=not progress)

@@ -20,7 +20,8 @@ Semantics (those of the original MetaMorph environments, with the fixes of `EnvC
   reported truncated (``info['nan_reset']``) and is reset; no NaN reaches obs or reward.
 
 ``info`` holds per-env arrays for this step: ``fell``, ``edge``, ``success``, ``timeout``,
-``nan_reset``, ``terrain_reused``, ``phase_cut`` (bool) and, valid where ``terminated | truncated``,
+``nan_reset``, ``terrain_reused``, ``contact_cap_reached`` (`mmjax.physics.contact_cap_reached`),
+``phase_cut`` (bool) and, valid where ``terminated | truncated``,
 ``episode_return``, ``episode_length``, ``episode_robot``.
 """
 
@@ -39,7 +40,7 @@ import mmjax.envs.terrain as T
 from mmjax import physics
 from mmjax.config import TASKS, EnvConfig
 from mmjax.errors import UserError
-from mmjax.template import Template, build_template
+from mmjax.template import Template, build_template, robot_contacts
 
 FALL_RATIOS = {"ft": 0.5, "vt": 0.3, "obstacles": 0.5, "cylinders": 0.5, "escape": 0.5}
 TORSO = 1  # MuJoCo body id of the torso (template slot 0)
@@ -106,6 +107,15 @@ class Env:
             raise EnvError(
                 f"template terrain {template.layout.terrain} does not match task {task!r} ({want}); "
                 "build it with make_env(robots, config, task)"
+            )
+        lay = template.layout
+        cap = config.max_contacts
+        if cap == "exact":
+            cap = robot_contacts(lay.tree.slot_of, lay.self_pairs, lay.terrain is not None)
+        if lay.max_contact_points != cap:
+            raise EnvError(
+                f"template contact cap {lay.max_contact_points} does not match --env.max-contacts "
+                f"{config.max_contacts!r} ({cap}); build it with make_env(robots, config, task)"
             )
         maps = template.maps
         self.num_robots = template.num_robots
@@ -200,7 +210,7 @@ class Env:
         data = self._start(physics.batch_data(self.template, N, self.config.physics_backend), robot_idx, kq, terrain)
         obs = self.observe(data, robot_idx, terrain)
         zf, zi, zb = jnp.zeros((N,), jnp.float32), jnp.zeros((N,), jnp.int32), jnp.zeros((N,), bool)
-        info = dict(fell=zb, edge=zb, success=zb, timeout=zb, nan_reset=zb, terrain_reused=zb,
+        info = dict(fell=zb, edge=zb, success=zb, timeout=zb, nan_reset=zb, terrain_reused=zb, contact_cap_reached=zb,
                     episode_return=zf, episode_length=zi, episode_robot=robot_idx)
         time_limit = jnp.full((N,), limit, jnp.int32)
         if self.config.spread_phases:  # its own key: the other draws stay those of a plain reset
@@ -277,6 +287,7 @@ class Env:
 
         info = dict(
             fell=fell, edge=edge, success=success, timeout=timeout, nan_reset=bad, terrain_reused=reused,
+            contact_cap_reached=physics.contact_cap_reached(self.template, stepped),
             phase_cut=phase_cut, episode_return=ret, episode_length=step_count, episode_robot=k,
         )
         return EnvState(
@@ -291,7 +302,8 @@ def template_for(robots: Sequence, config: EnvConfig, task: str = "ft", **kw) ->
     """The template of ``robots`` with the task's terrain geom."""
     spec = T.spec_for(task, config.exact_heightmap, config.obstacles_on_floor)
     return build_template(
-        robots, keep_exclusions=config.keep_contact_exclusions, terrain=None if spec is None else spec.geom(), **kw
+        robots, keep_exclusions=config.keep_contact_exclusions, terrain=None if spec is None else spec.geom(),
+        max_contacts=config.max_contacts, **kw
     )
 
 
