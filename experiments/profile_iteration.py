@@ -54,9 +54,10 @@ def _dtypes(dtype: str) -> dict:
     return {"matmul_dtype": dtype}
 
 
-def _config(robots: str, task: str, n: int, t: int, dtype: str, precision: str = "highest") -> C.Config:
+def _config(robots: str, task: str, n: int, t: int, dtype: str, env_kw: tuple = ()) -> C.Config:
+    """The default preset at this shape and dtype; ``env_kw``: (field, value) pairs of EnvConfig."""
     cfg = for_task(C.default(), task)
-    cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, physics_precision=precision))
+    cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, **dict(env_kw)))
     cfg = dataclasses.replace(
         cfg,
         model=dataclasses.replace(cfg.model, **_dtypes(dtype)),
@@ -96,12 +97,12 @@ _ENVS: dict = {}
 _ENVS_LOCK = threading.Lock()
 
 
-def _env_for(robots: str, task: str, n: int, t: int, dtype: str, precision: str = "highest"):
+def _env_for(robots: str, task: str, n: int, t: int, dtype: str, env_kw: tuple = ()):
     """(env, config, network) of the config: the run's env is shared by the configs that differ
     only in the model's dtype (building the template is host work that threads do not overlap)."""
     with _ENVS_LOCK:
         if (task, n, t) not in _ENVS:
-            _ENVS[(task, n, t)] = build_run(_config(robots, task, n, t, dtype, precision))
+            _ENVS[(task, n, t)] = build_run(_config(robots, task, n, t, dtype, env_kw))
     run = _ENVS[(task, n, t)]
     cfg = dataclasses.replace(run.cfg, model=dataclasses.replace(run.cfg.model, **_dtypes(dtype)))
     return run.env, cfg, dataclasses.replace(run.model, **_dtypes(dtype))
@@ -115,10 +116,10 @@ class Compiled:
     compile_s: float
 
 
-def programs_for(robots: str, task: str, n: int, t: int, dtype: str, pieces, precision: str = "highest",
+def programs_for(robots: str, task: str, n: int, t: int, dtype: str, pieces, env_kw: tuple = (),
                  eval_trials: int = 1):
     """[(name, fn, args, samples)] of the pieces for one shape; fn is jitted, args its inputs."""
-    env, cfg, spec = _env_for(robots, task, n, t, dtype, precision)
+    env, cfg, spec = _env_for(robots, task, n, t, dtype, env_kw)
     A = 2 * env.max_limbs
     tag = f"{task} {n}x{t} {dtype}"
     if pieces == ["env"]:  # env only: no model or optimiser needed
@@ -176,6 +177,8 @@ def main():
     p.add_argument("--eval-trials", type=int, default=1, help="episodes per robot of the eval piece")
     p.add_argument("--physics-precision", choices=("default", "high", "highest"), default="highest",
                    help="the env's physics matmul precision (EnvConfig.physics_precision)")
+    p.add_argument("--max-contacts", default=None,
+                   help="the env's contact cap, 'exact' or N (EnvConfig.max_contacts; default: none)")
     p.add_argument("--threads", type=int, default=8)
     p.add_argument("--json", default=None)
     args = p.parse_args()
@@ -192,8 +195,11 @@ def main():
             pieces = args.pieces if i == 0 else [x for x in args.pieces if x not in ("env", "rollout")]
             jobs.append(("ft", n, t, dtype, pieces))
     jobs += [(task, args.task_envs, args.task_steps, "float32", ["env"]) for task in args.tasks]
+    cap = args.max_contacts
+    env_kw = (("physics_precision", args.physics_precision),
+              ("max_contacts", int(cap) if cap not in (None, "exact") else cap))
     with cf.ThreadPoolExecutor(args.threads) as ex:  # the init/reset compiles overlap too
-        progs = [p for ps in ex.map(lambda j: programs_for(args.robots, *j, args.physics_precision, args.eval_trials), jobs)
+        progs = [p for ps in ex.map(lambda j: programs_for(args.robots, *j, env_kw, args.eval_trials), jobs)
                  for p in ps]
     print(f"built {len(progs)} programs in {time.perf_counter() - t0:.1f} s; compiling in {args.threads} threads",
           flush=True)

@@ -4,7 +4,8 @@ MJX's JAX solver under vmap runs its line search for all ``opt.ls_iterations`` (
 default: 50) on every solver iteration, and its solver loop until the slowest env of the batch
 has converged, where MuJoCo C stops each as soon as it is done. This counts what C needs, per
 physics substep, on random-action episodes of every robot (``mjData.solver_niter`` and the
-largest ``mjData.solver[i].neval`` of the step), to choose ``EnvConfig.ls_iterations``.
+largest ``mjData.solver[i].neval`` of the step), to choose ``EnvConfig.ls_iterations``, and how
+many contacts enter its constraint problem, to choose a contact cap (``EnvConfig.max_contacts``).
 
 With ``--mjx-envs N`` it counts the other half too, on the env's own physics: N envs of the
 padded template (env i runs robot i mod K, float32, the env's line-search cap) stepped by
@@ -35,11 +36,12 @@ from unimals.robot import load_robot_dir, native_mjcf  # noqa: E402
 FRAME_SKIP = 4
 
 
-def robot_counts(robot, episodes: int, steps: int, rng) -> tuple[np.ndarray, np.ndarray]:
-    """(solver iterations per substep, max line-search evaluations per substep) of one robot."""
+def robot_counts(robot, episodes: int, steps: int, rng) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(solver iterations, max line-search evaluations, contacts in the constraint problem) per
+    substep of one robot; the last is what a contact cap (``--env.max-contacts N``) must hold."""
     m = mujoco.MjModel.from_xml_string(native_mjcf(robot, ground_z=1.0))
     d = mujoco.MjData(m)
-    niter, neval = [], []
+    niter, neval, ncon = [], [], []
     for _ in range(episodes):
         mujoco.mj_resetData(m, d)
         for t in range(steps * FRAME_SKIP):
@@ -48,9 +50,10 @@ def robot_counts(robot, episodes: int, steps: int, rng) -> tuple[np.ndarray, np.
             mujoco.mj_step(m, d)
             n = int(d.solver_niter[0])
             niter.append(n)
+            ncon.append(int(np.sum(d.contact.efc_address[:d.ncon] >= 0)))
             if n:
                 neval.append(max(int(d.solver[i].neval) for i in range(min(n, len(d.solver)))))
-    return np.asarray(niter), np.asarray(neval)
+    return np.asarray(niter), np.asarray(neval), np.asarray(ncon)
 
 
 @contextlib.contextmanager
@@ -196,13 +199,15 @@ def main(argv=None) -> int:
             np.save(args.save_counts, counts)
         return 0
     rng = np.random.default_rng(args.seed)
-    niter, neval = zip(*(robot_counts(r, args.episodes, args.steps, rng) for r in robots))
-    niter, neval = np.concatenate(niter), np.concatenate(neval)
+    niter, neval, ncon = (np.concatenate(x) for x in zip(*(robot_counts(r, args.episodes, args.steps, rng)
+                                                             for r in robots)))
     print(f"{len(robots)} robots from {args.robots}, {len(niter)} substeps, MuJoCo {mujoco.__version__}")
     print("| per substep | mean | p99 | max |")
     print("| --- | --- | --- | --- |")
-    for name, a in (("solver iterations", niter), ("line-search evaluations (most in one iteration)", neval)):
+    for name, a in (("solver iterations", niter), ("line-search evaluations (most in one iteration)", neval),
+                    ("contacts in the constraint problem", ncon)):
         print(f"| {name} | {a.mean():.2f} | {np.percentile(a, 99):.0f} | {a.max()} |")
+    print(f"substeps with more than 16 / 24 / 32 contacts: {(ncon > 16).sum()} / {(ncon > 24).sum()} / {(ncon > 32).sum()}")
     return 0
 
 

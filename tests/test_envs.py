@@ -565,9 +565,10 @@ def test_line_search_cap_covers_what_mujoco_c_needs(robots):
     search when done) never needs more evaluations than the env's cap (EnvConfig.ls_iterations)."""
     mod = load_script("solver_stats")
     for robot in robots:
-        niter, neval = mod.robot_counts(robot, episodes=1, steps=100, rng=np.random.default_rng(0))
-        assert len(niter) == 100 * mod.FRAME_SKIP and niter.max() >= 1  # contacts: the solver ran
+        niter, neval, ncon = mod.robot_counts(robot, episodes=1, steps=100, rng=np.random.default_rng(0))
+        assert len(niter) == len(ncon) == 100 * mod.FRAME_SKIP and niter.max() >= 1  # contacts: the solver ran
         assert 1 <= neval.max() <= EnvConfig().ls_iterations
+        assert ncon.max() >= 1
 
 
 def test_compaction_work_counts_env_iterations_on_a_hand_case():
