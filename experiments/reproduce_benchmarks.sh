@@ -11,6 +11,8 @@
 #   terrain      MJX vs MuJoCo C contacts on generated terrain, per task (CPU, minutes)
 #   solver       what C's solver / line search need, the template check with the env's line-search
 #                cap, and the padded batch with MuJoCo's 50 vs 10 line-search iterations
+#   contacts     the contact cap (--env.max-contacts): the template check with "exact", the 2048-env
+#                pair ls10 / capexact / cap32 / cap24, and the trainer's iteration with and without it
 #   env          padded 100-robot batch vs native MJX on the largest robot, 4k-64k envs
 #   scaling      env steps/s vs number of envs (1k-64k) and vs K robots (10, 100, 1000 generated)
 #   model        the model side alone: forward and gradient step at full f32 precision, JAX's
@@ -100,6 +102,18 @@ for section in "${sections[@]}"; do
       for n in 4 8 16; do  # what a solver cap changes against C (first 5 robots)
         run "solver_check_iter$n" $PY -m mmjax.template check "$ROBOTS" --limit 5 --no-float32 --rollout-steps 0 \
           --ls-iterations 10 --solver-iterations "$n" --json || echo "solver cap $n: not exact (the check exits 1)"
+      done ;;
+    contacts)
+      run contacts_check $PY -m mmjax.template check "$ROBOTS" --no-float32 --rollout-steps 0 --ls-iterations 10 \
+        --max-contacts exact
+      run contacts_check24 $PY -m mmjax.template check "$ROBOTS" --no-float32 --rollout-steps 0 --ls-iterations 10 \
+        --max-contacts 24 || echo "contact cap 24: not exact by the check (it exits 1)"
+      run contacts_env $PY experiments/bench_env.py --robots "$ROBOTS" --envs 2048 --steps 20 --repeats 3 \
+        --variants ls10 capexact cap32 cap24 ls10 --json "$OUT/contacts_env.json"
+      for cap in none exact 24; do  # the trainer's iteration, one process each
+        flag=(); [[ $cap != none ]] && flag=(--max-contacts "$cap")
+        run "contacts_iteration_$cap" $PY experiments/profile_iteration.py --robots "$ROBOTS" --pieces env iteration \
+          --dtypes float32 "${flag[@]}" --json "$OUT/contacts_iteration_$cap.json"
       done ;;
     checkpoint)
       run checkpoint $PY experiments/checkpoint_size.py --robots "$ROBOTS" --steps 20 ;;
