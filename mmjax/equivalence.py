@@ -516,7 +516,6 @@ def _print_table(results: list[RobotResult], summary: dict, wall: float, backend
     )
 
 
-@reports_user_errors
 def _max_contacts(text: str) -> int | str:
     if text == "exact":
         return text
@@ -529,6 +528,7 @@ def _max_contacts(text: str) -> int | str:
     return n
 
 
+@reports_user_errors
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m mmjax.template", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
