@@ -11,13 +11,15 @@
 #   E  A with bf16 activations in the encoder (--model.activation-dtype bfloat16)
 #   F  A with the constraint solver capped at 4 iterations (--env.solver-iterations 4)
 #   G  every measured throughput lever at once: E and F with the fused feed-forward kernels
+#   H  A keeping the 24 nearest contacts per env (--env.max-contacts 24; `exact` needs no curve:
+#      it computes what A computes)
 #
 #     ROBOTS=../shared/unimals_100/train OUT=runs/parity TIME_MIN=9 bash experiments/learning_parity.sh
 #
 # Calling it again with the same OUT resumes every run that has not reached STOP (a device call
 # of TIME_MIN minutes each time: the runs checkpoint and stop before it ends), then draws
 # OUT/parity.png and writes its table at equal env steps, OUT/parity.md, with
-# `python -m mmjax.metrics compare`. RUNS="A D" runs a subset (default A B C D; RUNS="A E F G" the levers).
+# `python -m mmjax.metrics compare`. RUNS="A D" runs a subset (default A B C D; RUNS="A E F G H" the levers).
 # NGPU=N overrides the number of GPUs found by nvidia-smi (runs are spread over the first N).
 # On one GPU, one run per call (RUNS=A, then RUNS=B, ... with the same OUT) costs about the same
 # card time as four at once (a lone run steps at ~14 000 env steps/s on an H100, four together at
@@ -43,9 +45,10 @@ declare -A FLAGS=(
   [E]="--model.activation-dtype bfloat16"
   [F]="--env.solver-iterations 4"
   [G]="--model.activation-dtype bfloat16 --model.ffn-impl fused --env.solver-iterations 4"
+  [H]="--env.max-contacts 24"
 )
 for name in $RUNS; do
-  [[ -v FLAGS[$name] ]] || { echo "RUNS: unknown run '$name' (choose from A B C D E F G)" >&2; exit 2; }
+  [[ -v FLAGS[$name] ]] || { echo "RUNS: unknown run '$name' (choose from A B C D E F G H)" >&2; exit 2; }
 done
 # On a machine with several GPUs each run gets its own card (round-robin), so the runs go in
 # parallel and each one's env steps/s is a lone run's; with one GPU they share it.
