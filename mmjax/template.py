@@ -266,7 +266,8 @@ def robot_contacts(slot_of: Sequence[Sequence[int]], self_pairs, terrain: bool) 
     robots (``slot_of``: each robot's slots): its geoms with the ground, and the template's
     self pairs with both geoms its own (switched off or not: a switched-off pair's contact is
     still a candidate for the nearest). Every other contact has a ghost geom, 7 m or more from
-    its partner (ghosts sit 100 + 10 s m above their bodies), farther than any of these."""
+    its partner (ghosts sit 100 + 10 s m above their bodies); MJX's height-field colliders
+    report what does not touch at 1 m, never nearer than a contact that does."""
     ground = GeomType.HFIELD if terrain else GeomType.PLANE
     geom = lambda s: GeomType.SPHERE if s == 0 else GeomType.CAPSULE  # noqa: E731  the torso's sphere
     most = 0
