@@ -101,9 +101,9 @@ def _env_for(robots: str, task: str, n: int, t: int, dtype: str, env_kw: tuple =
     """(env, config, network) of the config: the run's env is shared by the configs that differ
     only in the model's dtype (building the template is host work that threads do not overlap)."""
     with _ENVS_LOCK:
-        if (task, n, t) not in _ENVS:
-            _ENVS[(task, n, t)] = build_run(_config(robots, task, n, t, dtype, env_kw))
-    run = _ENVS[(task, n, t)]
+        if (task, n, t, env_kw) not in _ENVS:
+            _ENVS[(task, n, t, env_kw)] = build_run(_config(robots, task, n, t, dtype, env_kw))
+    run = _ENVS[(task, n, t, env_kw)]
     cfg = dataclasses.replace(run.cfg, model=dataclasses.replace(run.cfg.model, **_dtypes(dtype)))
     return run.env, cfg, dataclasses.replace(run.model, **_dtypes(dtype))
 
@@ -122,6 +122,8 @@ def programs_for(robots: str, task: str, n: int, t: int, dtype: str, pieces, env
     env, cfg, spec = _env_for(robots, task, n, t, dtype, env_kw)
     A = 2 * env.max_limbs
     tag = f"{task} {n}x{t} {dtype}"
+    if cfg.env.max_contacts is not None:
+        tag += f" cap {cfg.env.max_contacts}"
     if pieces == ["env"]:  # env only: no model or optimiser needed
         probs = jnp.ones(env.num_robots) / env.num_robots
         state = jax.jit(env.reset)(jax.random.key(0), probs)
@@ -177,8 +179,8 @@ def main():
     p.add_argument("--eval-trials", type=int, default=1, help="episodes per robot of the eval piece")
     p.add_argument("--physics-precision", choices=("default", "high", "highest"), default="highest",
                    help="the env's physics matmul precision (EnvConfig.physics_precision)")
-    p.add_argument("--max-contacts", default=None,
-                   help="the env's contact cap, 'exact' or N (EnvConfig.max_contacts; default: none)")
+    p.add_argument("--max-contacts", nargs="+", default=["none"],
+                   help="the env's contact caps, each its own programs: none, exact or N (EnvConfig.max_contacts)")
     p.add_argument("--threads", type=int, default=8)
     p.add_argument("--json", default=None)
     args = p.parse_args()
@@ -186,20 +188,22 @@ def main():
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}, "
           f"{datetime.date.today()}", flush=True)
     t0 = time.perf_counter()
+    if any(c not in ("none", "exact") and not (c.isdigit() and int(c) >= 1) for c in args.max_contacts):
+        p.error(f"--max-contacts: none, exact or a positive integer each (got {' '.join(args.max_contacts)})")
+    caps = [None if c == "none" else c if c == "exact" else int(c) for c in args.max_contacts]
     jobs = []
-    for shape in args.shapes:
-        n, t = (int(v) for v in shape.split("x"))
-        for i, dtype in enumerate(args.dtypes):
-            # the env does not depend on the model's dtype, and the rollout's model cost is small
-            # beside its physics: both once per shape, with the first dtype
-            pieces = args.pieces if i == 0 else [x for x in args.pieces if x not in ("env", "rollout")]
-            jobs.append(("ft", n, t, dtype, pieces))
-    jobs += [(task, args.task_envs, args.task_steps, "float32", ["env"]) for task in args.tasks]
-    cap = args.max_contacts
-    env_kw = (("physics_precision", args.physics_precision),
-              ("max_contacts", int(cap) if cap not in (None, "exact") else cap))
+    for cap in caps:
+        env_kw = (("physics_precision", args.physics_precision), ("max_contacts", cap))
+        for shape in args.shapes:
+            n, t = (int(v) for v in shape.split("x"))
+            for i, dtype in enumerate(args.dtypes):
+                # the env does not depend on the model's dtype, and the rollout's model cost is small
+                # beside its physics: both once per shape, with the first dtype
+                pieces = args.pieces if i == 0 else [x for x in args.pieces if x not in ("env", "rollout")]
+                jobs.append(("ft", n, t, dtype, pieces, env_kw))
+        jobs += [(task, args.task_envs, args.task_steps, "float32", ["env"], env_kw) for task in args.tasks]
     with cf.ThreadPoolExecutor(args.threads) as ex:  # the init/reset compiles overlap too
-        progs = [p for ps in ex.map(lambda j: programs_for(args.robots, *j, env_kw, args.eval_trials), jobs)
+        progs = [p for ps in ex.map(lambda j: programs_for(args.robots, *j, eval_trials=args.eval_trials), jobs)
                  for p in ps]
     print(f"built {len(progs)} programs in {time.perf_counter() - t0:.1f} s; compiling in {args.threads} threads",
           flush=True)

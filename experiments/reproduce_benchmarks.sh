@@ -12,7 +12,8 @@
 #   solver       what C's solver / line search need, the template check with the env's line-search
 #                cap, and the padded batch with MuJoCo's 50 vs 10 line-search iterations
 #   contacts     the contact cap (--env.max-contacts): the template check with "exact", the 2048-env
-#                pair ls10 / capexact / cap32 / cap24, and the trainer's iteration with and without it
+#                pair ls10 / capexact / cap32 / cap24, and the trainer's iteration without a cap, with
+#                exact and with 24 (one process)
 #   env          padded 100-robot batch vs native MJX on the largest robot, 4k-64k envs
 #   scaling      env steps/s vs number of envs (1k-64k) and vs K robots (10, 100, 1000 generated)
 #   model        the model side alone: forward and gradient step at full f32 precision, JAX's
@@ -110,11 +111,8 @@ for section in "${sections[@]}"; do
         --max-contacts 24 || echo "contact cap 24: not exact by the check (it exits 1)"
       run contacts_env $PY experiments/bench_env.py --robots "$ROBOTS" --envs 2048 --steps 20 --repeats 3 \
         --variants ls10 capexact cap32 cap24 ls10 --json "$OUT/contacts_env.json"
-      for cap in none exact 24; do  # the trainer's iteration, one process each
-        flag=(); [[ $cap != none ]] && flag=(--max-contacts "$cap")
-        run "contacts_iteration_$cap" $PY experiments/profile_iteration.py --robots "$ROBOTS" --pieces env iteration \
-          --dtypes float32 "${flag[@]}" --json "$OUT/contacts_iteration_$cap.json"
-      done ;;
+      run contacts_iteration $PY experiments/profile_iteration.py --robots "$ROBOTS" --pieces env iteration \
+        --dtypes float32 --max-contacts none exact 24 --json "$OUT/contacts_iteration.json" ;;
     checkpoint)
       run checkpoint $PY experiments/checkpoint_size.py --robots "$ROBOTS" --steps 20 ;;
     env)
