@@ -308,18 +308,19 @@ def test_mixed_batch_switches_robots_at_reset(two_robots, two_robot_template):
 
 
 @pytest.mark.slow
-def test_exact_contact_cap_drops_only_ghost_contacts(two_robots):
+def test_contact_caps_drop_only_ghost_contacts_or_say_when_full(two_robots):
     """``max_contacts="exact"`` (``--env.max-contacts exact``): the cap is the most contacts among
     one robot's own geoms, counted here from the uncapped template itself (its contacts nearer
     than 5 m: a robot's own geoms are nearer than that to each other and to the floor, ghosts far
     farther), and the forward dynamics (float64) of states with floor and limb contacts are the
-    uncapped template's."""
+    uncapped template's. An integer cap keeps that many, the nearest: with 1, the cap is full
+    (`contact_cap_reached`) exactly where the uncapped template has an active contact."""
     from mmjax.equivalence import sample_states
 
     robots = two_robots
     with jax.enable_x64(True):
-        full, capped = build_template(robots), build_template(robots, max_contacts="exact")
-    assert full.layout.max_contact_points is None
+        full, capped, one = (build_template(robots, max_contacts=c) for c in (None, "exact", 1))
+    assert full.layout.max_contact_points is None and one.layout.max_contact_points == 1
     assert full.layout.self_pairs == capped.layout.self_pairs and capped.summary()["max_contact_points"] is not None
     maps, m0 = full.maps, full.mj_model
     rng = np.random.default_rng(0)
@@ -335,7 +336,7 @@ def test_exact_contact_cap_drops_only_ghost_contacts(two_robots):
     Q, V = (jnp.asarray(np.stack(x)) for x in zip(*rows))
     outs = []
     with jax.enable_x64(True):
-        for t in (full, capped):
+        for t in (full, capped, one):
             f64 = lambda x: jnp.asarray(x, jnp.float64) if jnp.issubdtype(x.dtype, jnp.floating) else x  # noqa: E731
             data = jax.tree.map(f64, physics.batch_data(t, len(rows))).replace(qpos=Q, qvel=V)
             outs.append(jax.jit(physics.forward)(jax.tree.map(f64, t.model), jnp.asarray(owners), data))
@@ -344,29 +345,27 @@ def test_exact_contact_cap_drops_only_ghost_contacts(two_robots):
     assert max(own) == capped.layout.max_contact_points == outs[1]._impl.contact.dist.shape[-1]
     assert outs[0]._impl.contact.dist.shape[-1] > capped.layout.max_contact_points  # the cap drops some
     active = [np.asarray(o._impl.contact.dist < o._impl.contact.includemargin).sum(-1) for o in outs]
-    assert (active[0] >= 2).sum() >= 10  # several contacts at once
+    assert (active[0] >= 2).sum() >= 10 and (active[0] == 0).sum() >= 10  # several contacts at once, and none
     np.testing.assert_array_equal(active[0], active[1])
     np.testing.assert_allclose(np.asarray(outs[1].qacc), np.asarray(outs[0].qacc), rtol=1e-9, atol=1e-9)
     assert not np.asarray(physics.contact_cap_reached(capped, outs[1])).any()
+    assert outs[2]._impl.contact.dist.shape[-1] == 1
+    np.testing.assert_array_equal(np.asarray(physics.contact_cap_reached(one, outs[2])), active[0] >= 1)
 
 
-@pytest.mark.slow
-def test_contact_cap_keeps_the_nearest_and_says_when_full(two_robots):
-    """An integer cap keeps that many contacts per env; the env reports the steps at which all
-    of them were within their margin (``info['contact_cap_reached']``); a template built with
-    another cap than the env's config is refused."""
+def test_env_reports_a_full_contact_cap_and_refuses_another_templates(two_robots):
+    """The env's info carries ``contact_cap_reached`` (per env, bool); a template built with
+    another cap than the env's config is refused; bad caps are one-line config problems."""
     from mmjax.envs import EnvConfig, EnvError, make_env
 
-    env = make_env(two_robots, EnvConfig(max_contacts=1), num_envs=2)
-    state = env.reset(jax.random.PRNGKey(0), robot_probs=jnp.ones(2) / 2)
-    assert state.data._impl.contact.dist.shape == (2, 1)
-    step = jax.jit(env.step)
-    zero = jnp.zeros((2, env.template.maps.joint_mask.shape[1] * 2))
-    reached = []
-    for _ in range(25):  # the robots drop onto the floor: every env touches it at some step
-        state = step(state, zero, jnp.ones(2) / 2)
-        reached.append(np.asarray(state.info["contact_cap_reached"]))
-    assert np.asarray(reached).any(0).all()
+    env = make_env(two_robots, EnvConfig(max_contacts=1), num_envs=3)
+    probs = jnp.ones(2) / 2
+    state = jax.eval_shape(env.reset, jax.random.PRNGKey(0), probs)
+    actions = jax.ShapeDtypeStruct((3, env.template.maps.joint_mask.shape[1] * 2), jnp.float32)
+    info = jax.eval_shape(env.step, state, actions, probs).info
+    assert info["contact_cap_reached"].shape == (3,) and info["contact_cap_reached"].dtype == bool
+    assert state.data._impl.contact.dist.shape == (3, 1)
     with pytest.raises(EnvError, match="contact cap"):
         make_env(env.template, EnvConfig(), num_envs=2)
     assert EnvConfig(max_contacts=0).problems() and EnvConfig(max_contacts="exact", physics_backend="warp").problems()
+    assert not EnvConfig(max_contacts="exact").problems() and not EnvConfig(max_contacts=24).problems()
