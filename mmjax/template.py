@@ -238,11 +238,6 @@ def make_layout(
         both = [(a, b) for a, b in pairs if a in real and b in real]
         with_torso = sum(1 for a, _ in both if a == 0)  # sphere-capsule group; the rest capsule-capsule
         cap = max(cap, with_torso, len(both) - with_torso)
-    if max_contacts == "exact":
-        max_contacts = robot_contacts(tree.slot_of, pairs, terrain is not None)
-    elif max_contacts is not None and (isinstance(max_contacts, bool) or not isinstance(max_contacts, int)
-                                       or max_contacts < 1):
-        raise TemplateError(f"max_contacts must be 'exact', a positive integer or None (got {max_contacts!r})")
     return TemplateLayout(
         tree=tree,
         letters=tuple(tuple(x for x in LETTERS if x in ls) for ls in letters),
@@ -252,8 +247,18 @@ def make_layout(
         max_limbs=max_limbs,
         terrain=terrain,
         max_geom_pairs=max(cap, 1) if cap_self_pairs else None,
-        max_contact_points=max_contacts,
+        max_contact_points=contact_cap(max_contacts, tree.slot_of, pairs, terrain is not None),
     )
+
+
+def contact_cap(max_contacts: int | Literal["exact"] | None, slot_of, self_pairs, terrain: bool) -> int | None:
+    """The ``max_contact_points`` of a ``max_contacts`` setting ("exact": `robot_contacts`)."""
+    if max_contacts == "exact":
+        return robot_contacts(slot_of, self_pairs, terrain)
+    if max_contacts is not None and (isinstance(max_contacts, bool) or not isinstance(max_contacts, int)
+                                     or max_contacts < 1):
+        raise TemplateError(f"max_contacts must be 'exact', a positive integer or None (got {max_contacts!r})")
+    return max_contacts
 
 
 def contacts_per_pair(t1: GeomType, t2: GeomType) -> int:

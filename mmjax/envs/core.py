@@ -40,7 +40,7 @@ import mmjax.envs.terrain as T
 from mmjax import physics
 from mmjax.config import TASKS, EnvConfig
 from mmjax.errors import UserError
-from mmjax.template import Template, build_template, robot_contacts
+from mmjax.template import Template, build_template, contact_cap
 
 FALL_RATIOS = {"ft": 0.5, "vt": 0.3, "obstacles": 0.5, "cylinders": 0.5, "escape": 0.5}
 TORSO = 1  # MuJoCo body id of the torso (template slot 0)
@@ -109,9 +109,7 @@ class Env:
                 "build it with make_env(robots, config, task)"
             )
         lay = template.layout
-        cap = config.max_contacts
-        if cap == "exact":
-            cap = robot_contacts(lay.tree.slot_of, lay.self_pairs, lay.terrain is not None)
+        cap = contact_cap(config.max_contacts, lay.tree.slot_of, lay.self_pairs, lay.terrain is not None)
         if lay.max_contact_points != cap:
             raise EnvError(
                 f"template contact cap {lay.max_contact_points} does not match --env.max-contacts "
