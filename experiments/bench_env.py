@@ -21,7 +21,7 @@ Variants (levers of the design note), each a row of the table:
                  (10): the pair of ls10 (under vmap the solver loop runs until the batch's
                  slowest env has converged; ``solver_stats.py --mjx-envs`` counts how far that is)
     capexact     ls10 with the contact cap "exact" (`--env.max-contacts exact`: only ghost contacts
-                 dropped, exact; see mmjax/template.py): the pair of ls10
+                 dropped, exact; see mmjax/template.py): the pair of ls10, and the env's default
     capN         ls10 keeping the N nearest contacts per env (`--env.max-contacts N`; exact only
                  while no more than N are near at once)
     nativeiterN  the baseline with the same solver setting
@@ -32,6 +32,9 @@ Variants (levers of the design note), each a row of the table:
                  MuJoCo's solver defaults: the pair of default
     warplsN      the same with N line-search iterations: the pair of lsN (the env's setting
                  is ls10, so ``--variants ls10 warpls10`` compares the backends as the env runs)
+
+Every variant but capexact and capN keeps all of the template's contacts (no contact cap), so
+their rows compare with each other and with the measurements made before the env's default cap.
 """
 
 from __future__ import annotations
@@ -171,7 +174,7 @@ def bench_template(template, num_envs, steps, repeats, iterations=None, ls_itera
 
 def bench_buckets(robots, groups, num_envs, steps, repeats):
     """G templates stepped one after the other inside one jitted step; envs split by robots."""
-    templates = [build_template([robots[i] for i in g]) for g in groups]
+    templates = [build_template([robots[i] for i in g], max_contacts=None) for g in groups]
     shares = [max(1, round(num_envs * len(g) / len(robots))) for g in groups]
     parts = []
     for t, n in zip(templates, shares):
@@ -226,7 +229,7 @@ def main():
     robots = load_robot_dir(args.robots, limit=args.limit)
     largest = max(robots, key=lambda r: (len(r.limbs), r.dof, r.name))
     t0 = time.perf_counter()
-    template = build_template(robots)
+    template = build_template(robots, max_contacts=None)
     build_s = time.perf_counter() - t0
     s = template.summary()
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}, "
@@ -247,7 +250,7 @@ def main():
             elif v == "default":
                 c, f, t, bad = bench_template(template, n, args.steps, args.repeats)
             elif v == "nocap":
-                c, f, t, bad = bench_template(build_template(robots, cap_self_pairs=False), n, args.steps, args.repeats)
+                c, f, t, bad = bench_template(build_template(robots, cap_self_pairs=False, max_contacts=None), n, args.steps, args.repeats)
             elif v.startswith("cap"):
                 cap = "exact" if v == "capexact" else int(v[3:])
                 c, f, t, bad = bench_template(build_template(robots, max_contacts=cap), n, args.steps, args.repeats,

@@ -13,6 +13,8 @@
 #   G  every measured throughput lever at once: E and F with the fused feed-forward kernels
 #   H  A keeping the 24 nearest contacts per env (--env.max-contacts 24; `exact` needs no curve:
 #      it computes what A computes)
+# A-G keep every contact (--env.max-contacts None), as A-D were measured before the env's default
+# became the exact cap, so that the table holds one physics program.
 #
 #     ROBOTS=../shared/unimals_100/train OUT=runs/parity TIME_MIN=9 bash experiments/learning_parity.sh
 #
@@ -38,13 +40,13 @@ PY=${PYTHON:-python}
 RUNS=${RUNS:-A B C D}
 mkdir -p "$OUT"
 declare -A FLAGS=(
-  [A]=""
-  [B]="--env.physics-precision default"
-  [C]="--envs 256 --ppo.rollout-steps 320"
-  [D]="--env.spread-phases True"
-  [E]="--model.activation-dtype bfloat16"
-  [F]="--env.solver-iterations 4"
-  [G]="--model.activation-dtype bfloat16 --model.ffn-impl fused --env.solver-iterations 4"
+  [A]="--env.max-contacts None"
+  [B]="--env.max-contacts None --env.physics-precision default"
+  [C]="--env.max-contacts None --envs 256 --ppo.rollout-steps 320"
+  [D]="--env.max-contacts None --env.spread-phases True"
+  [E]="--env.max-contacts None --model.activation-dtype bfloat16"
+  [F]="--env.max-contacts None --env.solver-iterations 4"
+  [G]="--env.max-contacts None --model.activation-dtype bfloat16 --model.ffn-impl fused --env.solver-iterations 4"
   [H]="--env.max-contacts 24"
 )
 for name in $RUNS; do
@@ -73,7 +75,8 @@ done
 wait
 tail -n 3 "$OUT"/?.log
 declare -A LABELS=([A]="A default" [B]="B physics TF32" [C]="C 256x320" [D]="D spread phases"
-                   [E]="E bf16 activations" [F]="F solver cap 4" [G]="G bf16 + fused FFN + solver cap 4")
+                   [E]="E bf16 activations" [F]="F solver cap 4" [G]="G bf16 + fused FFN + solver cap 4"
+                   [H]="H contact cap 24")
 dirs=() labels=()
 for name in $RUNS; do dirs+=("$OUT/$name"); labels+=("${LABELS[$name]}"); done
 $PY -m mmjax.metrics compare "${dirs[@]}" --labels "${labels[@]}" --out "$OUT/parity.png" \

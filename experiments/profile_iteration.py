@@ -179,8 +179,9 @@ def main():
     p.add_argument("--eval-trials", type=int, default=1, help="episodes per robot of the eval piece")
     p.add_argument("--physics-precision", choices=("default", "high", "highest"), default="highest",
                    help="the env's physics matmul precision (EnvConfig.physics_precision)")
-    p.add_argument("--max-contacts", nargs="+", default=["none"],
-                   help="the env's contact caps, each its own programs: none, exact or N (EnvConfig.max_contacts)")
+    p.add_argument("--max-contacts", nargs="+", default=["exact"],
+                   help="the env's contact caps, each its own programs: none, exact (the env's default) or N "
+                        "(EnvConfig.max_contacts)")
     p.add_argument("--threads", type=int, default=8)
     p.add_argument("--json", default=None)
     args = p.parse_args()

@@ -13,7 +13,7 @@
 #                cap, and the padded batch with MuJoCo's 50 vs 10 line-search iterations
 #   contacts     the contact cap (--env.max-contacts): the template check with "exact", the 2048-env
 #                pair ls10 / capexact / cap32 / cap24, and the trainer's iteration without a cap, with
-#                exact and with 24 (one process)
+#                exact (the default) and with 24, float32 and bf16-activation model (one process each)
 #   env          padded 100-robot batch vs native MJX on the largest robot, 4k-64k envs
 #   scaling      env steps/s vs number of envs (1k-64k) and vs K robots (10, 100, 1000 generated)
 #   model        the model side alone: forward and gradient step at full f32 precision, JAX's
@@ -112,7 +112,9 @@ for section in "${sections[@]}"; do
       run contacts_env $PY experiments/bench_env.py --robots "$ROBOTS" --envs 2048 --steps 20 --repeats 3 \
         --variants ls10 capexact cap32 cap24 ls10 --json "$OUT/contacts_env.json"
       run contacts_iteration $PY experiments/profile_iteration.py --robots "$ROBOTS" --pieces env iteration \
-        --dtypes float32 --max-contacts none exact 24 --json "$OUT/contacts_iteration.json" ;;
+        --dtypes float32 --max-contacts none exact 24 --json "$OUT/contacts_iteration.json"
+      run contacts_iteration_bf16act $PY experiments/profile_iteration.py --robots "$ROBOTS" --pieces iteration \
+        --dtypes bfloat16act --max-contacts none exact 24 --json "$OUT/contacts_iteration_bf16act.json" ;;
     checkpoint)
       run checkpoint $PY experiments/checkpoint_size.py --robots "$ROBOTS" --steps 20 ;;
     env)
@@ -140,25 +142,25 @@ for section in "${sections[@]}"; do
       # 9-minute call on an H100: the training shape only, float32 against bfloat16
       run profile $PY experiments/profile_iteration.py --robots "$ROBOTS" --shapes ${PROFILE_SHAPES:-2048x40} \
         --dtypes float32 bfloat16 bfloat16act --pieces rollout update iteration --repeats 2 --threads 8 \
-        --json "$OUT/profile.json"
+        --max-contacts none --json "$OUT/profile.json"
       # one task per process: compiled side by side, VT's and obstacles' env programs did not
       # finish compiling in 200 s on an H100 while escape's and cylinders' took 105 s
       for task in ft vt obstacles cylinders escape; do
         run "profile_$task" $PY experiments/profile_iteration.py --robots "$ROBOTS" --shapes --tasks "$task" \
-          --task-envs 2048 --task-steps 40 --repeats 2 --json "$OUT/profile_$task.json"
+          --task-envs 2048 --task-steps 40 --repeats 2 --max-contacts none --json "$OUT/profile_$task.json"
       done ;;
     trace)
       # first a reduced iteration (10 rollout steps, 1 epoch; its phase times scaled to the full
       # iteration's), whose trace is ~1/10 of the size
       run trace_reduced $PY experiments/profile_trace.py --robots "$ROBOTS" --trace-rollout-steps 10 --trace-epochs 1 \
-        --json "$OUT/trace_reduced_f32.json"
+        --json "$OUT/trace_reduced_f32.json" -- --env.max-contacts None
       # the profile "after": the same reduced iteration with every measured lever (parity run G)
       run trace_reduced_g $PY experiments/profile_trace.py --robots "$ROBOTS" --trace-rollout-steps 10 --trace-epochs 1 \
         --json "$OUT/trace_reduced_g.json" -- --model.activation-dtype bfloat16 --model.ffn-impl fused \
-        --env.solver-iterations 4
-      run trace $PY experiments/profile_trace.py --robots "$ROBOTS" --json "$OUT/trace_f32.json"
+        --env.solver-iterations 4 --env.max-contacts None
+      run trace $PY experiments/profile_trace.py --robots "$ROBOTS" --json "$OUT/trace_f32.json" -- --env.max-contacts None
       run trace_bf16 $PY experiments/profile_trace.py --robots "$ROBOTS" --json "$OUT/trace_bf16.json" \
-        -- --model.matmul-dtype bfloat16 ;;
+        -- --model.matmul-dtype bfloat16 --env.max-contacts None ;;
     precision)
       for prec in default highest; do
         run "precision_$prec" $PY -m mmjax.template check "$ROBOTS" --limit 25 --rollout-steps 0 \
@@ -168,7 +170,7 @@ for section in "${sections[@]}"; do
       run physics $PY experiments/profile_physics.py --robots "$ROBOTS" --first 0 --last 100 --envs 2048 \
         --repeats 3 --ls-iterations 10 ;;
     eval) run eval $PY experiments/profile_iteration.py --robots "$ROBOTS" --pieces iteration eval \
-      --dtypes float32 --json "$OUT/eval.json" ;;
+      --dtypes float32 --max-contacts none --json "$OUT/eval.json" ;;
     parity) ROBOTS="$ROBOTS" OUT="$OUT/parity" run parity bash experiments/learning_parity.sh ;;
     warp)
       run warp_jax_cb $PY experiments/bench_env.py --robots "$ROBOTS" --envs 2048 --steps 20 --repeats 3 \

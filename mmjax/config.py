@@ -276,15 +276,17 @@ class EnvConfig:
     that, and changes what is computed where an env would need more (BENCHMARKS.md, "The solver
     loop under vmap")."""
 
-    max_contacts: int | Literal["exact"] | None = None
+    max_contacts: int | Literal["exact"] | None = "exact"
     """Contacts kept per env and physics step, the nearest ones (MJX's ``max_contact_points``,
     the template's contact cap: `mmjax.template`). None keeps every contact of every pair of the
     template; most involve ghost geoms, which never touch, yet each is a set of constraint rows
-    the solver works through. "exact" keeps as many as the pairs among one robot's own geoms can
-    make (the worst robot), so only ghost contacts are dropped and nothing computed changes but
-    the order of sums. An integer N keeps N, which changes the physics only where more than N
-    contacts are near at once (``info['contact_cap_reached']`` counts the steps where every kept
-    contact was within its margin). JAX backend only."""
+    the solver works through. "exact" (the default) keeps as many as the pairs among one robot's
+    own geoms can make (the worst robot), so only ghost contacts are dropped and nothing computed
+    changes but the order of sums; the solver has fewer rows, so the env steps faster
+    (BENCHMARKS.md, "A contact cap"). An integer N keeps N, which changes the physics only where
+    more than N contacts are near at once (``info['contact_cap_reached']`` counts the steps where
+    every kept contact was within its margin). The Warp backend keeps only contacts within their
+    margins anyway, so "exact" and None are the same there and an integer is refused."""
 
     spread_phases: bool = False
     """Start every env at a random point of its first episode's time limit: the first episode
@@ -364,9 +366,9 @@ class EnvConfig:
         if self.max_contacts is not None and self.max_contacts != "exact" and (
                 isinstance(self.max_contacts, bool) or not isinstance(self.max_contacts, int) or self.max_contacts < 1):
             out.append(f"--env.max-contacts must be 'exact', an integer >= 1 or None (got {self.max_contacts!r})")
-        if self.max_contacts is not None and self.physics_backend != "jax":
-            out.append("--env.max-contacts is MJX's JAX-backend contact cap; the Warp backend sizes its own "
-                       "contact buffer (leave it None there)")
+        if isinstance(self.max_contacts, int) and self.physics_backend != "jax":
+            out.append("--env.max-contacts N is MJX's JAX-backend contact cap; the Warp backend sizes its own "
+                       "contact buffer (use exact or None there)")
         return out
 
 
@@ -534,9 +536,10 @@ DERIVED_BEFORE = {"env": ("task", "num_envs"), "balance": ("max_episode_length",
                   "model": ("token_dim", "hfield_dim", "num_robots")}
 # Settings a run saved before they existed took these values, not today's defaults: one device
 # before --devices, MuJoCo's 50 line-search iterations before env.ls_iterations, JAX's own
-# matmul precision before env.physics_precision, MJX's JAX backend before env.physics_backend.
+# matmul precision before env.physics_precision, MJX's JAX backend before env.physics_backend,
+# every contact of the template before env.max_contacts.
 ADDED_LATER = {("train", "devices"): 1, ("env", "ls_iterations"): 50, ("env", "physics_precision"): "default",
-               ("env", "physics_backend"): "jax"}
+               ("env", "physics_backend"): "jax", ("env", "max_contacts"): None}
 
 
 class ConfigFileError(UserError):

@@ -516,15 +516,15 @@ def _print_table(results: list[RobotResult], summary: dict, wall: float, backend
     )
 
 
-def _max_contacts(text: str) -> int | str:
-    if text == "exact":
-        return text
+def _max_contacts(text: str) -> int | str | None:
+    if text in ("exact", "none", "None"):
+        return None if text != "exact" else text
     try:
         n = int(text)
     except ValueError:
         n = 0
     if n < 1:
-        raise argparse.ArgumentTypeError(f"'exact' or a positive integer (got {text!r})")
+        raise argparse.ArgumentTypeError(f"'exact', 'none' or a positive integer (got {text!r})")
     return n
 
 
@@ -547,8 +547,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--solver-iterations", type=int, default=None,
                    help="cap the template's solver iterations (MuJoCo's default is 100; the env's --env.solver-iterations)")
     p.add_argument("--drop-exclusions", action="store_true", help="the reference's contact rule")
-    p.add_argument("--max-contacts", type=_max_contacts, default=None,
-                   help="cap the contacts per env: 'exact' or N (the env's --env.max-contacts; default: no cap)")
+    p.add_argument("--max-contacts", type=_max_contacts, default="exact",
+                   help="cap the contacts per env: 'exact' (the env's default), N or 'none' (the env's --env.max-contacts)")
     p.add_argument("--physics-precision", choices=("default", "high", "highest"), default="highest",
                    help="matmul precision of the float32 figures (the env's setting; default = JAX's, TF32 on GPUs)")
     p.add_argument("--backend", choices=physics.BACKENDS, default="jax",
@@ -572,13 +572,16 @@ def _run(args, out) -> int:
     t0 = time.time()
     robots = load_robot_dir(args.robot_dir, limit=args.limit, max_limbs=getattr(args, "max_limbs", 12))
     template = build_template(robots, keep_exclusions=not getattr(args, "drop_exclusions", False),
-                              max_contacts=getattr(args, "max_contacts", None), progress=not args.json)
+                              max_contacts=getattr(args, "max_contacts", "exact"), progress=not args.json)
     summary = template.summary()
     if args.command == "info":
         print(json.dumps(summary, indent=2) if args.json else "\n".join(f"{k}: {v}" for k, v in summary.items()),
               file=out)
         return 0
     physics.check_backend(args.backend)
+    if args.backend == "warp" and isinstance(args.max_contacts, int):
+        print("error: --max-contacts N is the JAX backend's contact cap (Warp sizes its own buffer)", file=sys.stderr)
+        return 2
     if args.states < 1:
         print("error: --states must be positive", file=sys.stderr)
         return 2

@@ -230,8 +230,9 @@ def _warp_capacity(template: Template) -> tuple[int, int]:
 def contact_cap_reached(template: Template, data: mjx.Data) -> jax.Array:
     """(N,) bool: the template's contact cap (``max_contact_points``) was full at the last
     physics substep, i.e. every contact it kept was within its margin, so nearer-than-margin
-    contacts may have been dropped. False everywhere without a cap."""
-    if template.layout.max_contact_points is None:
+    contacts may have been dropped. False everywhere without a cap, and on Warp (which keeps only
+    contacts within their margins, in a buffer sized for every robot: `batch_data`)."""
+    if template.layout.max_contact_points is None or data.impl.value != "jax":
         return jnp.zeros(data.qpos.shape[:1], bool)
     c = data._impl.contact
     return jnp.all(c.dist < c.includemargin, axis=-1)

@@ -35,7 +35,7 @@ slot with the floor, plus the union over robots of their self-collision pairs in
 A pair is switched off for robot k with a large negative ``pair_margin`` (traced), so it never
 becomes an active constraint.
 
-Contact cap (optional, ``max_contacts``): MJX gives every pair of the template its contacts'
+Contact cap (``max_contacts``, ``"exact"`` unless asked otherwise): MJX gives every pair of the template its contacts'
 constraint rows on every step, active or not, so the solver works on the template's union of
 contacts where one robot touches with a few. MJX's
 ``max_contact_points`` keeps, per step and env, only the nearest contacts (by distance, after
@@ -222,7 +222,7 @@ def make_layout(
     max_limbs: int = MAX_LIMBS,
     terrain: TerrainGeom | None = None,
     cap_self_pairs: bool = True,
-    max_contacts: int | Literal["exact"] | None = None,
+    max_contacts: int | Literal["exact"] | None = "exact",
 ) -> TemplateLayout:
     tree = merge_trees(robots)
     letters: list[set] = [set() for _ in range(tree.num_slots)]
@@ -593,7 +593,7 @@ def build_template(
     progress: bool = False,
     terrain: TerrainGeom | None = None,
     cap_self_pairs: bool = True,
-    max_contacts: int | Literal["exact"] | None = None,
+    max_contacts: int | Literal["exact"] | None = "exact",
 ) -> Template:
     """Merges the robots into one template, compiles each into its shape with MuJoCo, checks
     that the static fields agree, and stacks the numeric fields into (K, ...) tables."""

@@ -367,5 +367,8 @@ def test_env_reports_a_full_contact_cap_and_refuses_another_templates(two_robots
     assert state.data._impl.contact.dist.shape == (3, 1)
     with pytest.raises(EnvError, match="contact cap"):
         make_env(env.template, EnvConfig(), num_envs=2)
-    assert EnvConfig(max_contacts=0).problems() and EnvConfig(max_contacts="exact", physics_backend="warp").problems()
+    assert EnvConfig(max_contacts=0).problems() and EnvConfig(max_contacts=24, physics_backend="warp").problems()
     assert not EnvConfig(max_contacts="exact").problems() and not EnvConfig(max_contacts=24).problems()
+    # the default is the exact cap, which Warp keeps anyway (only contacts within margin)
+    assert EnvConfig().max_contacts == "exact" and not EnvConfig(physics_backend="warp").problems()
+    assert make_env(two_robots, EnvConfig(), num_envs=2).template.layout.max_contact_points is not None
