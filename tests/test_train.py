@@ -633,13 +633,14 @@ def test_run_on_terrain_resumes_exactly(terrain_first_session):
 
 def test_runs_saved_before_a_field_resume_with_what_they_used(tmp_path):
     """A config.json of an older version: fields added later take the values the run used (one
-    device, MuJoCo's 50 line-search iterations, JAX's matmul precision, MJX's JAX backend), and the values that are derived now (the env's
+    device, MuJoCo's 50 line-search iterations, JAX's matmul precision, MJX's JAX backend, no
+    contact cap), and the values that are derived now (the env's
     task and number of envs, the balancing scale, the network's input widths) are read as the
     run's record, not as settings."""
     cfg = C.Config()
     old = C.to_dict(cfg)
     del old["train"]["devices"], old["env"]["ls_iterations"], old["env"]["physics_precision"]
-    del old["env"]["physics_backend"]
+    del old["env"]["physics_backend"], old["env"]["max_contacts"]
     old["env"].update(task="ft", num_envs=cfg.ppo.num_envs)
     old["balance"]["max_episode_length"] = 1000
     old["model"].update(token_dim=52, hfield_dim=0, num_robots=4)
@@ -649,8 +650,9 @@ def test_runs_saved_before_a_field_resume_with_what_they_used(tmp_path):
     assert loaded.env.ls_iterations == 50 and loaded.train.devices == 1
     assert loaded.env.physics_precision == "default" != cfg.env.physics_precision
     assert loaded.env.physics_backend == "jax"
+    assert loaded.env.max_contacts is None and cfg.env.max_contacts == "exact"
     assert loaded == dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, ls_iterations=50,
-                                                                      physics_precision="default"),
+                                                                      physics_precision="default", max_contacts=None),
                                          train=dataclasses.replace(cfg.train, devices=1))
     assert C.read_record(tmp_path) == {"model": {"token_dim": 52, "hfield_dim": 0, "num_robots": 4}}
     C.save_json(cfg, path)  # a current one: as saved
