@@ -19,7 +19,8 @@
 #   model        the model side alone: forward and gradient step at full f32 precision, JAX's
 #                default precision, bf16 operands, bf16 activations, no dropout, elementwise
 #                attention, the fused FFN kernels (checked against the dense layers first), with
-#                XLA's FLOPs and the achieved rate; and the fused kernels' Triton lowering
+#                XLA's FLOPs and the achieved rate; the fused kernels' Triton lowering, and the
+#                feed-forward block alone under the kernels' tilings (bench_ffn)
 #   profile      where an iteration's time goes (rollout / update / iteration, float32 vs
 #                bfloat16, PROFILE_SHAPES) and env-only steps/s of every task, one process each
 #   train        the default training run on the robots, TIME_MIN minutes
@@ -136,7 +137,8 @@ for section in "${sections[@]}"; do
       run plot_scaling $PY experiments/plot_scaling.py "$OUT"/scaling_*.json --out "$OUT/scaling.png" ;;
     model)
       run lower_fused_ffn $PY experiments/lower_fused_ffn.py
-      run model $PY experiments/bench_model.py --json "$OUT/bench_model.json" ;;
+      run model $PY experiments/bench_model.py --json "$OUT/bench_model.json"
+      run ffn $PY experiments/bench_ffn.py --json "$OUT/bench_ffn.json" ;;
     profile)
       # 17 programs (2 shapes x 2 dtypes x 4 pieces + tasks) did not finish compiling in one
       # 9-minute call on an H100: the training shape only, float32 against bfloat16

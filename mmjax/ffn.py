@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import functools
 import math
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -29,12 +30,22 @@ from jax import lax
 from jax.experimental import pallas as pl
 from jax.experimental.pallas import triton as pl_triton
 
-# Tiles sized so that a program's operands, double-buffered, stay well inside an H100's shared
-# memory in float32 (the largest case): ~130 KB of its 227.
-ROWS = 64  # tokens per program of the forward and input-gradient kernels
-WEIGHT_ROWS = 32  # tokens per inner step of the weight-gradient kernel
-CHUNK = 32  # hidden units per inner step (at most)
-SPLITS = 16  # row ranges of the weight-gradient kernel, partial sums added after it
+
+class Tiles(NamedTuple):
+    """The kernels' tile sizes (powers of two >= 16 for Triton's products, except ``splits`` and
+    ``warps``), a choice of speed only: every tiling computes the same products, summed in
+    another order."""
+
+    rows: int = 64  # tokens per program of the forward and input-gradient kernels
+    weight_rows: int = 32  # tokens per inner step of the weight-gradient kernel
+    chunk: int = 32  # hidden units per inner step (at most ffn_dim)
+    splits: int = 16  # row ranges of the weight-gradient kernel, partial sums added after it
+    warps: int = 4  # Triton warps per program
+
+
+# sized so that a program's operands, double-buffered, stay well inside an H100's shared memory
+# in float32 (the largest case): ~130 KB of its 227
+TILES = Tiles()
 
 _F32 = jnp.float32
 _T = (((1,), (1,)), ((), ()))  # a @ b.T
@@ -61,8 +72,9 @@ def _call(kernel, out_shape, grid, num_warps):
     )
 
 
-def _forward_kernel(x_ref, w1_ref, b1_ref, w2_ref, b2_ref, y_ref, *, chunk, dt):
-    rows = pl.ds(pl.program_id(0) * ROWS, ROWS)
+def _forward_kernel(x_ref, w1_ref, b1_ref, w2_ref, b2_ref, y_ref, *, tiles, dt):
+    chunk = tiles.chunk
+    rows = pl.ds(pl.program_id(0) * tiles.rows, tiles.rows)
     x = x_ref[rows, :].astype(dt)
 
     def body(c, acc):
@@ -70,12 +82,13 @@ def _forward_kernel(x_ref, w1_ref, b1_ref, w2_ref, b2_ref, y_ref, *, chunk, dt):
         h = jnp.maximum(_dot(x, w1_ref[:, hidden].astype(dt)) + b1_ref[hidden][None, :], 0.0)
         return acc + _dot(h.astype(dt), w2_ref[hidden, :].astype(dt))
 
-    acc = lax.fori_loop(0, w1_ref.shape[1] // chunk, body, jnp.zeros((ROWS, y_ref.shape[1]), _F32))
+    acc = lax.fori_loop(0, w1_ref.shape[1] // chunk, body, jnp.zeros((tiles.rows, y_ref.shape[1]), _F32))
     y_ref[rows, :] = (acc + b2_ref[...][None, :]).astype(y_ref.dtype)
 
 
-def _input_grad_kernel(x_ref, dy_ref, w1_ref, b1_ref, w2_ref, dx_ref, *, chunk, dt):
-    rows = pl.ds(pl.program_id(0) * ROWS, ROWS)
+def _input_grad_kernel(x_ref, dy_ref, w1_ref, b1_ref, w2_ref, dx_ref, *, tiles, dt):
+    chunk = tiles.chunk
+    rows = pl.ds(pl.program_id(0) * tiles.rows, tiles.rows)
     x = x_ref[rows, :].astype(dt)
     dy = dy_ref[rows, :].astype(dt)
 
@@ -86,15 +99,16 @@ def _input_grad_kernel(x_ref, dy_ref, w1_ref, b1_ref, w2_ref, dx_ref, *, chunk, 
         dh = jnp.where(pre > 0, _dot(dy, w2_ref[hidden, :].astype(dt), _T), 0.0)
         return acc + _dot(dh.astype(dt), w1, _T)
 
-    acc = lax.fori_loop(0, w1_ref.shape[1] // chunk, body, jnp.zeros((ROWS, dx_ref.shape[1]), _F32))
+    acc = lax.fori_loop(0, w1_ref.shape[1] // chunk, body, jnp.zeros((tiles.rows, dx_ref.shape[1]), _F32))
     dx_ref[rows, :] = acc.astype(dx_ref.dtype)
 
 
-def _weight_grad_kernel(x_ref, dy_ref, w1_ref, b1_ref, w2_ref, dw1_ref, db1_ref, dw2_ref, *, chunk, dt):
+def _weight_grad_kernel(x_ref, dy_ref, w1_ref, b1_ref, w2_ref, dw1_ref, db1_ref, dw2_ref, *, tiles, dt):
     # program (c, s): hidden units [c*chunk, (c+1)*chunk) over the s-th range of rows
+    chunk, step = tiles.chunk, tiles.weight_rows
     c, split = pl.program_id(0), pl.program_id(1)
     d_model = x_ref.shape[1]
-    tiles = x_ref.shape[0] // (WEIGHT_ROWS * SPLITS)
+    steps = x_ref.shape[0] // (step * tiles.splits)
     hidden = pl.ds(c * chunk, chunk)
     w1 = w1_ref[:, hidden].astype(dt)
     b1 = b1_ref[hidden][None, :]
@@ -102,7 +116,7 @@ def _weight_grad_kernel(x_ref, dy_ref, w1_ref, b1_ref, w2_ref, dw1_ref, db1_ref,
 
     def body(t, carry):
         dw1, db1, dw2 = carry
-        rows = pl.ds((split * tiles + t) * WEIGHT_ROWS, WEIGHT_ROWS)
+        rows = pl.ds((split * steps + t) * step, step)
         x = x_ref[rows, :].astype(dt)
         dy = dy_ref[rows, :].astype(dt)
         pre = _dot(x, w1) + b1
@@ -115,77 +129,80 @@ def _weight_grad_kernel(x_ref, dy_ref, w1_ref, b1_ref, w2_ref, dw1_ref, db1_ref,
         )
 
     init = (jnp.zeros((d_model, chunk), _F32), jnp.zeros((1, chunk), _F32), jnp.zeros((chunk, d_model), _F32))
-    dw1, db1, dw2 = lax.fori_loop(0, tiles, body, init)
+    dw1, db1, dw2 = lax.fori_loop(0, steps, body, init)
     dw1_ref[pl.ds(split * d_model, d_model), hidden] = dw1
     db1_ref[pl.ds(split, 1), hidden] = db1
     dw2_ref[pl.ds(split * w1_ref.shape[1] + c * chunk, chunk), :] = dw2
 
 
-def _chunk(ffn_dim: int) -> int:
-    return min(CHUNK, ffn_dim)
+def _fit(tiles: Tiles, ffn_dim: int) -> Tiles:
+    return tiles._replace(chunk=min(tiles.chunk, ffn_dim))
 
 
-def size_problems(d_model: int, ffn_dim: int) -> list[str]:
+def size_problems(d_model: int, ffn_dim: int, tiles: Tiles = TILES) -> list[str]:
     """The kernels' tiles are powers of two of at least 16 (Triton's matrix products)."""
-    return [
-        f"the fused feed-forward block needs {name} a power of two >= 16 (got {n})"
-        for name, n in (("d_model", d_model), ("ffn_dim", ffn_dim))
-        if n < 16 or n & (n - 1)
-    ]
+    sizes = (("d_model", d_model), ("ffn_dim", ffn_dim), ("tiles.rows", tiles.rows),
+             ("tiles.weight_rows", tiles.weight_rows), ("tiles.chunk", tiles.chunk))
+    out = [f"the fused feed-forward block needs {name} a power of two >= 16 (got {n})"
+           for name, n in sizes if n < 16 or n & (n - 1)]
+    return out + [f"the fused feed-forward block needs tiles.{name} >= 1 (got {n})"
+                  for name, n in (("splits", tiles.splits), ("warps", tiles.warps)) if n < 1]
 
 
-def _padded_rows(a):
+def _padded_rows(a, tiles: Tiles):
     """(a as (rows, last axis) padded with zero rows to whole tiles of every kernel and split,
     the rows a had). Zero rows add nothing to the weight gradients."""
     a2 = a.reshape(-1, a.shape[-1])
-    block = math.lcm(ROWS, WEIGHT_ROWS * SPLITS)
+    block = math.lcm(tiles.rows, tiles.weight_rows * tiles.splits)
     rows = -(-a2.shape[0] // block) * block
     return jnp.pad(a2, ((0, rows - a2.shape[0]), (0, 0))), a2.shape[0]
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(5,))
-def fused_ffn(x, w1, b1, w2, b2, matmul_dtype: str = "float32"):
+@functools.partial(jax.custom_vjp, nondiff_argnums=(5, 6))
+def fused_ffn(x, w1, b1, w2, b2, matmul_dtype: str = "float32", tiles: Tiles = TILES):
     """relu(x @ w1 + b1) @ w2 + b2 over the last axis of x (..., d_model), output x's dtype."""
-    return _forward(x, w1, b1, w2, b2, matmul_dtype)
+    return _forward(x, w1, b1, w2, b2, matmul_dtype, tiles)
 
 
-def _forward(x, w1, b1, w2, b2, matmul_dtype):
+def _forward(x, w1, b1, w2, b2, matmul_dtype, tiles):
     d_model, ffn_dim = w1.shape
-    if problems := size_problems(d_model, ffn_dim):
+    if problems := size_problems(d_model, ffn_dim, tiles):
         raise ValueError(problems[0])
-    xp, n = _padded_rows(x)
+    tiles = _fit(tiles, ffn_dim)
+    xp, n = _padded_rows(x, tiles)
     rows = xp.shape[0]
-    kernel = functools.partial(_forward_kernel, chunk=_chunk(ffn_dim), dt=jnp.dtype(matmul_dtype))
-    y = _call(kernel, jax.ShapeDtypeStruct((rows, d_model), x.dtype), (rows // ROWS,), 4)(xp, w1, b1, w2, b2)
+    kernel = functools.partial(_forward_kernel, tiles=tiles, dt=jnp.dtype(matmul_dtype))
+    y = _call(kernel, jax.ShapeDtypeStruct((rows, d_model), x.dtype), (rows // tiles.rows,), tiles.warps)(xp, w1, b1, w2, b2)
     return y[:n].reshape(x.shape)
 
 
-def _fused_ffn_fwd(x, w1, b1, w2, b2, matmul_dtype):
-    return _forward(x, w1, b1, w2, b2, matmul_dtype), (x, w1, b1, w2, b2)
+def _fused_ffn_fwd(x, w1, b1, w2, b2, matmul_dtype, tiles):
+    return _forward(x, w1, b1, w2, b2, matmul_dtype, tiles), (x, w1, b1, w2, b2)
 
 
-def _fused_ffn_bwd(matmul_dtype, residuals, dy):
+def _fused_ffn_bwd(matmul_dtype, tiles, residuals, dy):
     x, w1, b1, w2, b2 = residuals
     d_model, ffn_dim = w1.shape
     dt = jnp.dtype(matmul_dtype)
-    chunk = _chunk(ffn_dim)
-    (xp, n), (dyp, _) = _padded_rows(x), _padded_rows(dy)
+    tiles = _fit(tiles, ffn_dim)
+    splits = tiles.splits
+    (xp, n), (dyp, _) = _padded_rows(x, tiles), _padded_rows(dy, tiles)
     rows = xp.shape[0]
     dx = _call(
-        functools.partial(_input_grad_kernel, chunk=chunk, dt=dt),
-        jax.ShapeDtypeStruct((rows, d_model), x.dtype), (rows // ROWS,), 4,
+        functools.partial(_input_grad_kernel, tiles=tiles, dt=dt),
+        jax.ShapeDtypeStruct((rows, d_model), x.dtype), (rows // tiles.rows,), tiles.warps,
     )(xp, dyp, w1, b1, w2)
     dw1, db1, dw2 = _call(
-        functools.partial(_weight_grad_kernel, chunk=chunk, dt=dt),
+        functools.partial(_weight_grad_kernel, tiles=tiles, dt=dt),
         (
-            jax.ShapeDtypeStruct((SPLITS * d_model, ffn_dim), _F32),
-            jax.ShapeDtypeStruct((SPLITS, ffn_dim), _F32),
-            jax.ShapeDtypeStruct((SPLITS * ffn_dim, d_model), _F32),
+            jax.ShapeDtypeStruct((splits * d_model, ffn_dim), _F32),
+            jax.ShapeDtypeStruct((splits, ffn_dim), _F32),
+            jax.ShapeDtypeStruct((splits * ffn_dim, d_model), _F32),
         ),
-        (ffn_dim // chunk, SPLITS), 4,
+        (ffn_dim // tiles.chunk, splits), tiles.warps,
     )(xp, dyp, w1, b1, w2)
-    dw1 = dw1.reshape(SPLITS, d_model, ffn_dim).sum(0).astype(w1.dtype)
-    dw2 = dw2.reshape(SPLITS, ffn_dim, d_model).sum(0).astype(w2.dtype)
+    dw1 = dw1.reshape(splits, d_model, ffn_dim).sum(0).astype(w1.dtype)
+    dw2 = dw2.reshape(splits, ffn_dim, d_model).sum(0).astype(w2.dtype)
     db2 = jnp.sum(dyp.astype(_F32), axis=0)  # the zero rows add nothing
     return dx[:n].reshape(x.shape), dw1, db1.sum(0).astype(b1.dtype), dw2, db2.astype(b2.dtype)
 
