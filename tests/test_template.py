@@ -18,6 +18,7 @@ from mmjax.template import PAIR_OFF_MARGIN, build_template, merge_trees
 from unimals.robot import load_robot, load_robot_dir, native_mjcf
 
 from benchmark_robots import BENCHMARK, REASON as BENCHMARK_REASON
+from side_by_side import in_threads
 
 HERE = Path(__file__).parent
 ROOT = HERE.parent
@@ -333,13 +334,17 @@ def test_contact_caps_drop_only_ghost_contacts_or_say_when_full(two_robots):
             q[maps.native_qposadr[k, : native.nq]], v[maps.native_dofadr[k, : native.nv]] = qpos[i], qvel[i]
             rows.append((q, v))
             owners.append(k)
-    Q, V = (jnp.asarray(np.stack(x)) for x in zip(*rows))
-    outs = []
     with jax.enable_x64(True):
-        for t in (full, capped, one):
+        Q, V = (jnp.asarray(np.stack(x)) for x in zip(*rows))
+
+    def forward(t):  # float64, in a thread of its own (the x64 setting is per thread)
+        with jax.enable_x64(True):
             f64 = lambda x: jnp.asarray(x, jnp.float64) if jnp.issubdtype(x.dtype, jnp.floating) else x  # noqa: E731
             data = jax.tree.map(f64, physics.batch_data(t, len(rows))).replace(qpos=Q, qvel=V)
-            outs.append(jax.jit(physics.forward)(jax.tree.map(f64, t.model), jnp.asarray(owners), data))
+            return jax.jit(physics.forward)(jax.tree.map(f64, t.model), jnp.asarray(owners), data)
+
+    outs = in_threads(*[(forward, t) for t in (full, capped, one)])
+    assert all(o.qacc.dtype == jnp.float64 for o in outs)
     near = np.asarray(outs[0]._impl.contact.dist) < 5.0
     own = [int(near[np.asarray(owners) == k].sum(-1).max()) for k in range(len(robots))]
     assert max(own) == capped.layout.max_contact_points == outs[1]._impl.contact.dist.shape[-1]
