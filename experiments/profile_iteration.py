@@ -47,8 +47,11 @@ from bench_env import timing_lock  # noqa: E402
 
 
 def _dtypes(dtype: str) -> dict:
-    """The model's dtype fields of a `--dtypes` name: float32, bfloat16 (matmul operands) or
-    bfloat16act (operands and the encoder blocks' activations, `ModelConfig.activation_dtype`)."""
+    """The model's fields of a `--dtypes` name: float32, bfloat16 (matmul operands), bfloat16act
+    (operands and the encoder blocks' activations, `ModelConfig.activation_dtype`) or
+    bfloat16act_fusedffn (that with the fused feed-forward kernels, `ModelConfig.ffn_impl`)."""
+    if dtype == "bfloat16act_fusedffn":
+        return {**_dtypes("bfloat16act"), "ffn_impl": "fused"}
     if dtype == "bfloat16act":
         return {"matmul_dtype": "bfloat16", "activation_dtype": "bfloat16"}
     return {"matmul_dtype": dtype}
@@ -124,6 +127,8 @@ def programs_for(robots: str, task: str, n: int, t: int, dtype: str, pieces, env
     tag = f"{task} {n}x{t} {dtype}"
     if cfg.env.max_contacts is not None:
         tag += f" cap {cfg.env.max_contacts}"
+    if cfg.env.solver_iterations is not None:
+        tag += f" solver {cfg.env.solver_iterations}"
     if pieces == ["env"]:  # env only: no model or optimiser needed
         probs = jnp.ones(env.num_robots) / env.num_robots
         state = jax.jit(env.reset)(jax.random.key(0), probs)
@@ -169,7 +174,8 @@ def main():
     p.add_argument("--robots", required=True)
     p.add_argument("--shapes", nargs="*", default=["2048x40"],
                    help="NxT: envs x rollout steps of the flat-terrain pieces (none: only --tasks)")
-    p.add_argument("--dtypes", nargs="+", default=["float32", "bfloat16"], choices=["float32", "bfloat16", "bfloat16act"])
+    p.add_argument("--dtypes", nargs="+", default=["float32", "bfloat16"],
+                   choices=["float32", "bfloat16", "bfloat16act", "bfloat16act_fusedffn"])
     p.add_argument("--pieces", nargs="+", default=["env", "rollout", "update", "iteration"])
     p.add_argument("--tasks", nargs="*", default=[], help="env-only figure of each task at --task-envs")
     p.add_argument("--task-envs", type=int, default=2048,
@@ -182,6 +188,8 @@ def main():
     p.add_argument("--max-contacts", nargs="+", default=["exact"],
                    help="the env's contact caps, each its own programs: none, exact (the env's default) or N "
                         "(EnvConfig.max_contacts)")
+    p.add_argument("--solver-iterations", type=int, default=None,
+                   help="the env's solver cap (EnvConfig.solver_iterations; default: the template's)")
     p.add_argument("--threads", type=int, default=8)
     p.add_argument("--json", default=None)
     args = p.parse_args()
@@ -194,7 +202,8 @@ def main():
     caps = [None if c == "none" else c if c == "exact" else int(c) for c in args.max_contacts]
     jobs = []
     for cap in caps:
-        env_kw = (("physics_precision", args.physics_precision), ("max_contacts", cap))
+        env_kw = (("physics_precision", args.physics_precision), ("max_contacts", cap),
+                  ("solver_iterations", args.solver_iterations))
         for shape in args.shapes:
             n, t = (int(v) for v in shape.split("x"))
             for i, dtype in enumerate(args.dtypes):

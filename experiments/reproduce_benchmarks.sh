@@ -13,7 +13,8 @@
 #                cap, and the padded batch with MuJoCo's 50 vs 10 line-search iterations
 #   contacts     the contact cap (--env.max-contacts): the template check with "exact", the 2048-env
 #                pair ls10 / capexact / cap32 / cap24, and the trainer's iteration without a cap, with
-#                exact (the default) and with 24, float32 and bf16-activation model (one process each)
+#                exact (the default) and with 24, float32 and bf16-activation model (one process each),
+#                and run G's levers as one iteration without and with exact
 #   env          padded 100-robot batch vs native MJX on the largest robot, 4k-64k envs
 #   scaling      env steps/s vs number of envs (1k-64k) and vs K robots (10, 100, 1000 generated)
 #   model        the model side alone: forward and gradient step at full f32 precision, JAX's
@@ -115,7 +116,12 @@ for section in "${sections[@]}"; do
       run contacts_iteration $PY experiments/profile_iteration.py --robots "$ROBOTS" --pieces env iteration \
         --dtypes float32 --max-contacts none exact 24 --json "$OUT/contacts_iteration.json"
       run contacts_iteration_bf16act $PY experiments/profile_iteration.py --robots "$ROBOTS" --pieces iteration \
-        --dtypes bfloat16act --max-contacts none exact 24 --json "$OUT/contacts_iteration_bf16act.json" ;;
+        --dtypes bfloat16act --max-contacts none exact 24 --json "$OUT/contacts_iteration_bf16act.json"
+      # run G's levers as one full iteration (bf16 activations, fused FFN, solver cap 4), without and
+      # with the exact cap
+      run contacts_iteration_g $PY experiments/profile_iteration.py --robots "$ROBOTS" --pieces iteration \
+        --dtypes bfloat16act_fusedffn --solver-iterations 4 --max-contacts none exact \
+        --json "$OUT/contacts_iteration_g.json" ;;
     checkpoint)
       run checkpoint $PY experiments/checkpoint_size.py --robots "$ROBOTS" --steps 20 ;;
     env)
