@@ -60,6 +60,12 @@ def dense_block(x, w1, b1, w2, b2, dtype):
     return (jnp.dot(h, w2.astype(dtype), preferred_element_type=jnp.float32) + b2).astype(x.dtype)
 
 
+def _relative_difference(a, b) -> float:
+    """Largest |a - b| relative to b's largest magnitude."""
+    a, b = a.astype(jnp.float32), b.astype(jnp.float32)
+    return float(jnp.max(jnp.abs(a - b)) / (jnp.max(jnp.abs(b)) + 1e-12))
+
+
 def value_and_vjp(block):
     def run(x, w1, b1, w2, b2, dy):
         y, vjp = jax.vjp(block, x, w1, b1, w2, b2)
@@ -107,7 +113,7 @@ def main(argv=None) -> int:
         out = jax.block_until_ready(compiled(*inputs))
         if reference is None:
             reference = out
-        error = max(float(jnp.max(jnp.abs(a.astype(jnp.float32) - b.astype(jnp.float32))) / (float(jnp.max(jnp.abs(b.astype(jnp.float32)))) + 1e-12))
+        error = max(_relative_difference(a, b)
                     for a, b in zip(jax.tree_util.tree_leaves(out), jax.tree_util.tree_leaves(reference)))
         s = median_call_s(compiled, inputs, args.repeats)
         row = {"name": name, "seconds": s, "iteration_s": s * per_iteration, "tflops": flops / s / 1e12,

@@ -56,7 +56,7 @@ def model_config(variant: str, base: ModelSpec) -> ModelSpec:
     if variant == "fusedffn":
         return dataclasses.replace(base, ffn_impl="fused")
     if variant == "fusedffn_bf16act":
-        return dataclasses.replace(base, ffn_impl="fused", **_dtypes("bfloat16act"))
+        return dataclasses.replace(base, **_dtypes("bfloat16act_fusedffn"))
     if variant in ("highest", "default"):
         return base
     raise ValueError(f"unknown variant {variant!r}; choose from {VARIANTS}")

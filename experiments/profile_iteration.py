@@ -38,6 +38,7 @@ import jax.numpy as jnp  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from mmjax import config as C  # noqa: E402
+from mmjax.equivalence import max_contacts_arg  # noqa: E402
 from mmjax.model import ActorCritic  # noqa: E402
 from mmjax.ppo import learn_from_rollout, make_update_fn  # noqa: E402
 from mmjax.rollout import collect_rollout, make_iteration  # noqa: E402
@@ -185,7 +186,7 @@ def main():
     p.add_argument("--eval-trials", type=int, default=1, help="episodes per robot of the eval piece")
     p.add_argument("--physics-precision", choices=("default", "high", "highest"), default="highest",
                    help="the env's physics matmul precision (EnvConfig.physics_precision)")
-    p.add_argument("--max-contacts", nargs="+", default=["exact"],
+    p.add_argument("--max-contacts", nargs="+", type=max_contacts_arg, default=["exact"],
                    help="the env's contact caps, each its own programs: none, exact (the env's default) or N "
                         "(EnvConfig.max_contacts)")
     p.add_argument("--solver-iterations", type=int, default=None,
@@ -197,11 +198,8 @@ def main():
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}, "
           f"{datetime.date.today()}", flush=True)
     t0 = time.perf_counter()
-    if any(c not in ("none", "exact") and not (c.isdigit() and int(c) >= 1) for c in args.max_contacts):
-        p.error(f"--max-contacts: none, exact or a positive integer each (got {' '.join(args.max_contacts)})")
-    caps = [None if c == "none" else c if c == "exact" else int(c) for c in args.max_contacts]
     jobs = []
-    for cap in caps:
+    for cap in args.max_contacts:
         env_kw = (("physics_precision", args.physics_precision), ("max_contacts", cap),
                   ("solver_iterations", args.solver_iterations))
         for shape in args.shapes:

@@ -516,7 +516,9 @@ def _print_table(results: list[RobotResult], summary: dict, wall: float, backend
     )
 
 
-def _max_contacts(text: str) -> int | str | None:
+def max_contacts_arg(text: str) -> int | str | None:
+    """``--max-contacts`` of a command line (this one's and the benchmarks'): 'exact', 'none' or N,
+    as `EnvConfig.max_contacts` ("exact", None or N)."""
     if text in ("exact", "none", "None"):
         return None if text != "exact" else text
     try:
@@ -547,7 +549,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--solver-iterations", type=int, default=None,
                    help="cap the template's solver iterations (MuJoCo's default is 100; the env's --env.solver-iterations)")
     p.add_argument("--drop-exclusions", action="store_true", help="the reference's contact rule")
-    p.add_argument("--max-contacts", type=_max_contacts, default="exact",
+    p.add_argument("--max-contacts", type=max_contacts_arg, default="exact",
                    help="cap the contacts per env: 'exact' (the env's default), N or 'none' (the env's --env.max-contacts)")
     p.add_argument("--physics-precision", choices=("default", "high", "highest"), default="highest",
                    help="matmul precision of the float32 figures (the env's setting; default = JAX's, TF32 on GPUs)")
@@ -570,6 +572,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _run(args, out) -> int:
     t0 = time.time()
+    if getattr(args, "backend", "jax") == "warp" and isinstance(args.max_contacts, int):
+        print("error: --max-contacts N is the JAX backend's contact cap (Warp sizes its own buffer)", file=sys.stderr)
+        return 2
     robots = load_robot_dir(args.robot_dir, limit=args.limit, max_limbs=getattr(args, "max_limbs", 12))
     template = build_template(robots, keep_exclusions=not getattr(args, "drop_exclusions", False),
                               max_contacts=getattr(args, "max_contacts", "exact"), progress=not args.json)
@@ -579,9 +584,6 @@ def _run(args, out) -> int:
               file=out)
         return 0
     physics.check_backend(args.backend)
-    if args.backend == "warp" and isinstance(args.max_contacts, int):
-        print("error: --max-contacts N is the JAX backend's contact cap (Warp sizes its own buffer)", file=sys.stderr)
-        return 2
     if args.states < 1:
         print("error: --states must be positive", file=sys.stderr)
         return 2
