@@ -241,6 +241,16 @@ class FidelityConfig:
         )
 
 
+def contact_cap_problem(max_contacts, backend: str) -> str | None:
+    """Why a contact cap cannot run on this MJX backend (None when it can), as a flag's message:
+    an integer cap is the JAX backend's; Warp sizes its own contact buffer and keeps only contacts
+    within margin, which is what "exact" keeps anyway."""
+    if isinstance(max_contacts, int) and not isinstance(max_contacts, bool) and backend != "jax":
+        return (f"max-contacts {max_contacts} is MJX's JAX-backend contact cap; the {backend} backend sizes "
+                "its own contact buffer (use exact or None there)")
+    return None
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     """The env's settings and its fidelity flags (True = the original's bug fixed). The task
@@ -366,9 +376,8 @@ class EnvConfig:
         if self.max_contacts is not None and self.max_contacts != "exact" and (
                 isinstance(self.max_contacts, bool) or not isinstance(self.max_contacts, int) or self.max_contacts < 1):
             out.append(f"--env.max-contacts must be 'exact', an integer >= 1 or None (got {self.max_contacts!r})")
-        if isinstance(self.max_contacts, int) and self.physics_backend != "jax":
-            out.append("--env.max-contacts N is MJX's JAX-backend contact cap; the Warp backend sizes its own "
-                       "contact buffer (use exact or None there)")
+        if problem := contact_cap_problem(self.max_contacts, self.physics_backend):
+            out.append(f"--env.{problem}")
         return out
 
 

@@ -54,6 +54,7 @@ from rich.table import Table
 from tqdm import tqdm
 
 from mmjax import physics
+from mmjax.config import contact_cap_problem
 from mmjax.errors import reports_user_errors
 from mmjax.template import build_template
 from unimals.robot import load_robot_dir, native_mjcf
@@ -572,8 +573,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _run(args, out) -> int:
     t0 = time.time()
-    if getattr(args, "backend", "jax") == "warp" and isinstance(args.max_contacts, int):
-        print("error: --max-contacts N is the JAX backend's contact cap (Warp sizes its own buffer)", file=sys.stderr)
+    if problem := contact_cap_problem(getattr(args, "max_contacts", "exact"), getattr(args, "backend", "jax")):
+        print(f"error: --{problem}", file=sys.stderr)
         return 2
     robots = load_robot_dir(args.robot_dir, limit=args.limit, max_limbs=getattr(args, "max_limbs", 12))
     template = build_template(robots, keep_exclusions=not getattr(args, "drop_exclusions", False),

@@ -358,7 +358,7 @@ def test_contact_caps_drop_only_ghost_contacts_or_say_when_full(two_robots):
     np.testing.assert_array_equal(np.asarray(physics.contact_cap_reached(one, outs[2])), active[0] >= 1)
 
 
-def test_env_reports_a_full_contact_cap_and_refuses_another_templates(two_robots):
+def test_env_reports_a_full_contact_cap_and_refuses_another_templates(two_robots, capsys):
     """The env's info carries ``contact_cap_reached`` (per env, bool); a template built with
     another cap than the env's config is refused; bad caps are one-line config problems."""
     from mmjax.envs import EnvConfig, EnvError, make_env
@@ -377,3 +377,7 @@ def test_env_reports_a_full_contact_cap_and_refuses_another_templates(two_robots
     # the default is the exact cap, which Warp keeps anyway (only contacts within margin)
     assert EnvConfig().max_contacts == "exact" and not EnvConfig(physics_backend="warp").problems()
     assert make_env(two_robots, EnvConfig(), num_envs=2).template.layout.max_contact_points is not None
+    # the check's command line refuses the same setting with the same rule, before building anything
+    from mmjax import equivalence
+    assert equivalence.main(["check", str(HERE / "robots"), "--backend", "warp", "--max-contacts", "24"]) == 2
+    assert "JAX-backend contact cap" in capsys.readouterr().err
