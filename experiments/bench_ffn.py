@@ -9,7 +9,7 @@ minibatch of the default preset, 128 -> 1024 -> 128), activations and matmul ope
 ``--dtype`` with float32 accumulation, as the model runs them. A tiling is written
 ``rRwWcCsSnN``: R tokens per program of the forward and input-gradient kernels, W tokens per
 inner step and S row splits of the weight-gradient kernel, C hidden units per inner step, N
-Triton warps; ``default`` is `mmjax.ffn.TILES`. A tiling that does not compile (shared memory,
+Triton warps; ``default`` is `mmjax.ffn.default_tiles` of ``--dtype``. A tiling that does not compile (shared memory,
 Triton's limits) is reported as such. Each row gives the median seconds of a call, the block's
 share of one training iteration (x blocks per iteration: 2 networks x layers x gradient steps),
 and the rate on the block's own products (12 x tokens x d_model x ffn_dim FLOPs for a value
@@ -36,13 +36,14 @@ from mmjax import ffn  # noqa: E402
 from profile_iteration import median_call_s  # noqa: E402
 
 TILING = re.compile(r"r(\d+)w(\d+)c(\d+)s(\d+)n(\d+)")
-DEFAULT_TILINGS = ("default", "r128w32c32s16n4", "r64w64c64s16n4", "r128w64c64s16n8", "r64w32c64s16n4",
+DEFAULT_TILINGS = ("default", "r64w32c32s16n4", "r128w32c32s16n4", "r64w64c64s16n4", "r128w64c64s16n8", "r64w32c64s16n4",
                    "r128w128c64s8n8", "r64w64c128s8n8")
 
 
-def parse_tiling(text: str) -> ffn.Tiles:
+def parse_tiling(text: str) -> ffn.Tiles | None:
+    """A tiling, or None for the dtype's default (resolved once the dtype is known)."""
     if text == "default":
-        return ffn.TILES
+        return None
     m = TILING.fullmatch(text)
     if not m:
         raise argparse.ArgumentTypeError(f"a tiling is 'default' or rRwWcCsSnN, e.g. r64w32c32s16n4 (got {text!r})")
@@ -88,6 +89,8 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
 
     dtype = jnp.dtype(args.dtype)
+    default = ffn.default_tiles(args.dtype)
+    tilings = list(dict.fromkeys(t or default for t in args.tilings))  # each tiling once, in order
     # blocks per training iteration: actor and critic, each num_layers blocks, once per gradient step
     per_iteration = 2 * model.num_layers * ppo.epochs * ppo.num_minibatches
     flops = 12 * args.tokens * args.d_model * args.ffn_dim
@@ -100,8 +103,8 @@ def main(argv=None) -> int:
           f"{datetime.date.today()}; {args.tokens} tokens, {d} -> {f} -> {d}, {args.dtype}; "
           f"{per_iteration} blocks per training iteration", flush=True)
     rows = [("xla", lambda *a: dense_block(*a, dtype))] if not args.no_xla else []
-    rows += [(f"fused {name_of(t)}" + (" (default)" if t == ffn.TILES else ""),
-              lambda *a, t=t: ffn.fused_ffn(*a, args.dtype, t)) for t in args.tilings]
+    rows += [(f"fused {name_of(t)}" + (" (default)" if t == default else ""),
+              lambda *a, t=t: ffn.fused_ffn(*a, args.dtype, t)) for t in tilings]
     results, reference = [], None
     for name, block in rows:
         try:

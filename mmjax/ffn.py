@@ -43,9 +43,17 @@ class Tiles(NamedTuple):
     warps: int = 4  # Triton warps per program
 
 
-# sized so that a program's operands, double-buffered, stay well inside an H100's shared memory
-# in float32 (the largest case): ~130 KB of its 227
+# float32 operands: sized so that a program's operands, double-buffered, stay well inside an
+# H100's shared memory (~130 KB of its 227). bf16 operands take half the bytes, so their programs
+# hold twice the tokens and hidden units; of the tilings timed on the block alone
+# (experiments/bench_ffn.py, BENCHMARKS.md) this was the fastest.
 TILES = Tiles()
+TILES_BY_DTYPE = {"float32": TILES, "bfloat16": Tiles(rows=128, weight_rows=128, chunk=64, splits=8, warps=8)}
+
+
+def default_tiles(matmul_dtype: str) -> Tiles:
+    """The kernels' tiling for operands of this dtype."""
+    return TILES_BY_DTYPE[str(jnp.dtype(matmul_dtype))]
 
 _F32 = jnp.float32
 _T = (((1,), (1,)), ((), ()))  # a @ b.T
@@ -158,9 +166,14 @@ def _padded_rows(a, tiles: Tiles):
     return jnp.pad(a2, ((0, rows - a2.shape[0]), (0, 0))), a2.shape[0]
 
 
+def fused_ffn(x, w1, b1, w2, b2, matmul_dtype: str = "float32", tiles: Tiles | None = None):
+    """relu(x @ w1 + b1) @ w2 + b2 over the last axis of x (..., d_model), output x's dtype;
+    ``tiles`` None: `default_tiles` of the operands' dtype."""
+    return _fused_ffn(x, w1, b1, w2, b2, matmul_dtype, tiles or default_tiles(matmul_dtype))
+
+
 @functools.partial(jax.custom_vjp, nondiff_argnums=(5, 6))
-def fused_ffn(x, w1, b1, w2, b2, matmul_dtype: str = "float32", tiles: Tiles = TILES):
-    """relu(x @ w1 + b1) @ w2 + b2 over the last axis of x (..., d_model), output x's dtype."""
+def _fused_ffn(x, w1, b1, w2, b2, matmul_dtype, tiles):
     return _forward(x, w1, b1, w2, b2, matmul_dtype, tiles)
 
 
@@ -207,4 +220,4 @@ def _fused_ffn_bwd(matmul_dtype, tiles, residuals, dy):
     return dx[:n].reshape(x.shape), dw1, db1.sum(0).astype(b1.dtype), dw2, db2.astype(b2.dtype)
 
 
-fused_ffn.defvjp(_fused_ffn_fwd, _fused_ffn_bwd)
+_fused_ffn.defvjp(_fused_ffn_fwd, _fused_ffn_bwd)

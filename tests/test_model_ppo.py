@@ -389,7 +389,7 @@ def test_fused_ffn_tilings_compute_the_same_block():
     other tile sizes, row splits and a token count that fills no whole tile gives the dense
     block's outputs and gradients (Pallas's interpreter on the CPU); bad tiles are one-line
     problems."""
-    from mmjax.ffn import TILES, Tiles, fused_ffn, size_problems
+    from mmjax.ffn import TILES, Tiles, default_tiles, fused_ffn, size_problems
 
     k = jax.random.split(jax.random.key(0), 6)
     x = jax.random.normal(k[0], (3, 7, 32))
@@ -399,7 +399,7 @@ def test_fused_ffn_tilings_compute_the_same_block():
     dense = lambda x, w1, b1, w2, b2: jnp.maximum(x @ w1 + b1, 0.0) @ w2 + b2  # noqa: E731
     want, vjp = jax.vjp(dense, x, w1, b1, w2, b2)
     want_grads = vjp(dy)
-    for tiles in (TILES, Tiles(rows=16, weight_rows=16, chunk=16, splits=3, warps=8)):
+    for tiles in (TILES, default_tiles("bfloat16"), Tiles(rows=16, weight_rows=16, chunk=16, splits=3, warps=8)):
         got, vjp = jax.vjp(lambda *a: fused_ffn(*a, "float32", tiles), x, w1, b1, w2, b2)  # noqa: B023
         np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-5, atol=1e-5)
         for g, w in zip(vjp(dy), want_grads):
@@ -413,16 +413,18 @@ def test_bench_ffn_times_the_xla_block_and_each_tiling(tmp_path):
     """experiments/bench_ffn.py (the block's tilings on the GPU) at a tiny size: a row per
     implementation, the fused tilings' results within bf16 rounding of XLA's, a tiling the
     kernels refuse reported as a row, not a crash."""
+    from mmjax.ffn import default_tiles
+
     bench = load_script("bench_ffn")
     out = tmp_path / "ffn.json"
     assert bench.main(["--tokens", "40", "--d-model", "32", "--ffn-dim", "64", "--repeats", "1", "--tilings",
                        "default", "r16w16c16s2n4", "r16w16c24s1n4", "--json", str(out)]) == 0
     rows = json.loads(out.read_text())
-    assert [r["name"] for r in rows] == ["xla", "fused r64w32c32s16n4 (default)", "fused r16w16c16s2n4",
-                                         "fused r16w16c24s1n4"]
+    assert [r["name"] for r in rows] == ["xla", "fused r128w128c64s8n8 (default)", "fused r16w16c16s2n4",
+                                         "fused r16w16c24s1n4"]  # the default: bf16 operands' tiling
     assert all(r["seconds"] > 0 and r["max_rel_diff_vs_first"] < 2e-2 for r in rows[:3])
     assert "power of two" in rows[3]["error"]
-    assert bench.parse_tiling("r64w32c32s16n4") == bench.parse_tiling("default")
+    assert bench.parse_tiling("r64w32c32s16n4") == default_tiles("float32") and bench.parse_tiling("default") is None
 
 
 def test_fused_ffn_is_the_xla_ffn():
