@@ -86,7 +86,8 @@ class ModelConfig:
     """How each encoder block's feed-forward layers (d_model -> ffn_dim -> d_model, ReLU) run:
     xla (two dense layers) or fused (`mmjax.ffn`: kernels that keep the ffn_dim-wide hidden layer
     on chip and recompute it in the backward pass). The same layers and parameters, equal up to
-    summation order; a GPU speed option (other backends interpret the kernels, slowly). Needs
+    summation order; a GPU speed option for bf16 operands (with float32 operands XLA's dense
+    layers are faster; other backends interpret the kernels, slowly). Needs
     encoder_dropout 0 (the default) and power-of-two widths of at least 16."""
 
     # ---- Baselines and ablations of the paper, all trained by the same PPO loop. The table of
