@@ -9,8 +9,8 @@ minibatch of the default preset, 128 -> 1024 -> 128), activations and matmul ope
 ``--dtype`` with float32 accumulation, as the model runs them. A tiling is written
 ``rRwWcCsSnN``: R tokens per program of the forward and input-gradient kernels, W tokens per
 inner step and S row splits of the weight-gradient kernel, C hidden units per inner step, N
-Triton warps; ``default`` is `mmjax.ffn.default_tiles` of ``--dtype``. A tiling that does not compile (shared memory,
-Triton's limits) is reported as such. Each row gives the median seconds of a call, the block's
+Triton warps; ``default`` is `mmjax.ffn.default_tiles` of ``--dtype``. A tiling that does not
+compile (shared memory, Triton's limits) is reported as such. Each row gives the median seconds of a call, the block's
 share of one training iteration (x blocks per iteration: 2 networks x layers x gradient steps),
 and the rate on the block's own products (12 x tokens x d_model x ffn_dim FLOPs for a value
 and vjp; the kernels recompute the hidden layer on top of that). Off the GPU the kernels run in
@@ -36,8 +36,8 @@ from mmjax import ffn  # noqa: E402
 from profile_iteration import median_call_s  # noqa: E402
 
 TILING = re.compile(r"r(\d+)w(\d+)c(\d+)s(\d+)n(\d+)")
-DEFAULT_TILINGS = ("default", "r64w32c32s16n4", "r128w32c32s16n4", "r64w64c64s16n4", "r128w64c64s16n8", "r64w32c64s16n4",
-                   "r128w128c64s8n8", "r64w64c128s8n8")
+DEFAULT_TILINGS = ("default", "r64w32c32s16n4", "r128w32c32s16n4", "r64w64c64s16n4", "r128w64c64s16n8",
+                   "r64w32c64s16n4", "r128w128c64s8n8", "r64w64c128s8n8")
 
 
 def parse_tiling(text: str) -> ffn.Tiles | None:

@@ -52,8 +52,8 @@ TILES_BY_DTYPE = {"float32": TILES, "bfloat16": Tiles(rows=128, weight_rows=128,
 
 
 def default_tiles(matmul_dtype: str) -> Tiles:
-    """The kernels' tiling for operands of this dtype."""
-    return TILES_BY_DTYPE[str(jnp.dtype(matmul_dtype))]
+    """The kernels' tiling for operands of this dtype (another dtype: float32's, the largest case)."""
+    return TILES_BY_DTYPE.get(str(jnp.dtype(matmul_dtype)), TILES)
 
 _F32 = jnp.float32
 _T = (((1,), (1,)), ((), ()))  # a @ b.T
