@@ -55,6 +55,7 @@ def default_tiles(matmul_dtype: str) -> Tiles:
     """The kernels' tiling for operands of this dtype (another dtype: float32's, the largest case)."""
     return TILES_BY_DTYPE.get(str(jnp.dtype(matmul_dtype)), TILES)
 
+
 _F32 = jnp.float32
 _T = (((1,), (1,)), ((), ()))  # a @ b.T
 _TA = (((0,), (0,)), ((), ()))  # a.T @ b

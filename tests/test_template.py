@@ -144,12 +144,16 @@ def test_check_command_bad_folder(tmp_path):
     assert main(["check", str(tmp_path / "missing")]) == 2
 
 
-def test_check_command_bad_solver_caps(capsys):
+def test_check_command_bad_solver_and_contact_caps(capsys):
     from mmjax.equivalence import main
 
     for flag in ("--ls-iterations", "--solver-iterations"):
         assert main(["check", str(HERE / "robots"), "--limit", "1", flag, "0"]) == 2
         assert capsys.readouterr().err.strip().splitlines()[-1] == f"error: {flag} must be positive"
+    # an integer contact cap on Warp: the env config's rule, refused before anything is built
+    assert main(["check", str(HERE / "robots"), "--backend", "warp", "--max-contacts", "24"]) == 2
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last.startswith("error: --max-contacts 24 ") and "JAX-backend contact cap" in last
 
 
 def _c_forward_own_contacts(native, d, mjx_contacts):
@@ -358,7 +362,7 @@ def test_contact_caps_drop_only_ghost_contacts_or_say_when_full(two_robots):
     np.testing.assert_array_equal(np.asarray(physics.contact_cap_reached(one, outs[2])), active[0] >= 1)
 
 
-def test_env_reports_a_full_contact_cap_and_refuses_another_templates(two_robots, capsys):
+def test_env_reports_a_full_contact_cap_and_refuses_another_templates(two_robots):
     """The env's info carries ``contact_cap_reached`` (per env, bool); a template built with
     another cap than the env's config is refused; bad caps are one-line config problems."""
     from mmjax.envs import EnvConfig, EnvError, make_env
@@ -377,7 +381,3 @@ def test_env_reports_a_full_contact_cap_and_refuses_another_templates(two_robots
     # the default is the exact cap, which Warp keeps anyway (only contacts within margin)
     assert EnvConfig().max_contacts == "exact" and not EnvConfig(physics_backend="warp").problems()
     assert make_env(two_robots, EnvConfig(), num_envs=2).template.layout.max_contact_points is not None
-    # the check's command line refuses the same setting with the same rule, before building anything
-    from mmjax import equivalence
-    assert equivalence.main(["check", str(HERE / "robots"), "--backend", "warp", "--max-contacts", "24"]) == 2
-    assert "JAX-backend contact cap" in capsys.readouterr().err
