@@ -13,6 +13,8 @@
 #   G  every measured throughput lever at once: E and F with the fused feed-forward kernels
 #   H  A keeping the 24 nearest contacts per env (--env.max-contacts 24; `exact` needs no curve:
 #      it computes what A computes)
+#   I  the levers whose curves stayed inside A's spread, together: E's bf16 activations with the
+#      fused feed-forward kernels (their bf16 tiling) and H's 24-contact cap
 # A-G keep every contact (--env.max-contacts None), as A-D were measured before the env's default
 # became the exact cap, so that the table holds one physics program.
 #
@@ -21,7 +23,7 @@
 # Calling it again with the same OUT resumes every run that has not reached STOP (a device call
 # of TIME_MIN minutes each time: the runs checkpoint and stop before it ends), then draws
 # OUT/parity.png and writes its table at equal env steps, OUT/parity.md, with
-# `python -m mmjax.metrics compare`. RUNS="A D" runs a subset (default A B C D; RUNS="A E F G H" the levers).
+# `python -m mmjax.metrics compare`. RUNS="A D" runs a subset (default A B C D; RUNS="A E F G H I" the levers).
 # NGPU=N overrides the number of GPUs found by nvidia-smi (runs are spread over the first N).
 # On one GPU, one run per call (RUNS=A, then RUNS=B, ... with the same OUT) costs about the same
 # card time as four at once (a lone run steps at ~14 000 env steps/s on an H100, four together at
@@ -48,9 +50,10 @@ declare -A FLAGS=(
   [F]="--env.max-contacts None --env.solver-iterations 4"
   [G]="--env.max-contacts None --model.activation-dtype bfloat16 --model.ffn-impl fused --env.solver-iterations 4"
   [H]="--env.max-contacts 24"
+  [I]="--env.max-contacts 24 --model.activation-dtype bfloat16 --model.ffn-impl fused"
 )
 for name in $RUNS; do
-  [[ -v FLAGS[$name] ]] || { echo "RUNS: unknown run '$name' (choose from A B C D E F G H)" >&2; exit 2; }
+  [[ -v FLAGS[$name] ]] || { echo "RUNS: unknown run '$name' (choose from A B C D E F G H I)" >&2; exit 2; }
 done
 # On a machine with several GPUs each run gets its own card (round-robin), so the runs go in
 # parallel and each one's env steps/s is a lone run's; with one GPU they share it.
@@ -76,7 +79,7 @@ wait
 tail -n 3 "$OUT"/?.log
 declare -A LABELS=([A]="A default" [B]="B physics TF32" [C]="C 256x320" [D]="D spread phases"
                    [E]="E bf16 activations" [F]="F solver cap 4" [G]="G bf16 + fused FFN + solver cap 4"
-                   [H]="H contact cap 24")
+                   [H]="H contact cap 24" [I]="I bf16 + fused FFN + contact cap 24")
 dirs=() labels=()
 for name in $RUNS; do dirs+=("$OUT/$name"); labels+=("${LABELS[$name]}"); done
 $PY -m mmjax.metrics compare "${dirs[@]}" --labels "${labels[@]}" --out "$OUT/parity.png" \
