@@ -34,7 +34,8 @@
 #   eval         the periodic evaluation alone (one episode per robot) beside the default iteration,
 #                one process: what --eval-every costs
 #   parity       the learning-parity runs A/B/C/D (experiments/learning_parity.sh; call again
-#                to resume them); RUNS="G H" the throughput levers' curves (E-H, read from the environment)
+#                to resume them); RUNS="E F H" and RUNS="G" the throughput levers' curves,
+#                RUNS="I" the levers whose curves held, together (E-I, read from the environment)
 #   checkpoint   the default run's carry in memory, part by part, and its Orbax checkpoint on disk
 #                after 20 env steps: what a resume on another machine moves (CPU, minutes)
 #   warp         MJX's Warp backend on the GPU (needs warp-lang): the template check on Warp and
