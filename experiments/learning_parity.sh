@@ -84,3 +84,9 @@ dirs=() labels=()
 for name in $RUNS; do dirs+=("$OUT/$name"); labels+=("${LABELS[$name]}"); done
 $PY -m mmjax.metrics compare "${dirs[@]}" --labels "${labels[@]}" --out "$OUT/parity.png" \
   --title "learning parity, $STOP iterations"
+# runs that shared a card step slower than alone: say so beside the table's env steps/s
+shared=$(( ${NGPU:-0} > 1 ? NGPU : 1 ))
+n=$(wc -w <<< "$RUNS")
+if (( n > shared )); then
+  echo "note: $n runs shared $shared device(s) in this call, so their env steps/s are not a lone run's" | tee -a "$OUT/parity.md"
+fi
