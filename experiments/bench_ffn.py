@@ -10,11 +10,12 @@ minibatch of the default preset, 128 -> 1024 -> 128), activations and matmul ope
 ``rRwWcCsSnN``: R tokens per program of the forward and input-gradient kernels, W tokens per
 inner step and S row splits of the weight-gradient kernel, C hidden units per inner step, N
 Triton warps; ``default`` is `mmjax.ffn.default_tiles` of ``--dtype``. A tiling that does not
-compile (shared memory, Triton's limits) is reported as such. Each row gives the median seconds of a call, the block's
-share of one training iteration (x blocks per iteration: 2 networks x layers x gradient steps),
-and the rate on the block's own products (12 x tokens x d_model x ffn_dim FLOPs for a value
-and vjp; the kernels recompute the hidden layer on top of that). Off the GPU the kernels run in
-Pallas's interpreter: use small ``--tokens`` there, as a check that the script runs.
+compile (shared memory, Triton's limits) is reported as such. Each row gives the median seconds
+of a call, the block's share of one training iteration (x blocks per iteration: 2 networks x
+layers x gradient steps), and the rate on the block's own products (12 x tokens x d_model x
+ffn_dim FLOPs for a value and vjp; the kernels recompute the hidden layer on top of that). Off
+the GPU the kernels run in Pallas's interpreter: use small ``--tokens`` there, as a check that
+the script runs.
 """
 
 from __future__ import annotations
