@@ -48,7 +48,9 @@
 # Variables: ROBOTS (training robots; default the unimals_100 benchmark files when present, else
 # the bundled robots), OUT (default bench_out), TIME_MIN (train, default 8), BUDGET (baselines,
 # default 800000), BASELINE_SHAPE (baselines' envs and rollout steps, default
-# "--envs 1024 --ppo.rollout-steps 20": 39 iterations of 20 480 samples in 0.8 M steps),
+# "--envs 1024 --ppo.rollout-steps 20": 39 iterations of 20 480 samples in 0.8 M steps; "" = the
+# default preset's shape), SWEEP_MIN (baselines: minutes for one call, then call again to resume;
+# default 0 = no limit),
 # PROFILE_SHAPES (profile: NxT shapes, default 2048x40; e.g. "2048x40 16384x5"), SEEDS
 # (baselines, default "0"), TRIALS (zeroshot, default 10), MAX_ENVS (zeroshot: envs per batch,
 # default 8192), ZS_RUN (the run zeroshot evaluates, default OUT/train_ft; e.g. OUT/baselines/metamorph/seed_0), TRAIN_FLAGS (more
@@ -65,7 +67,8 @@ if [[ -z "${ROBOTS:-}" ]]; then
 fi
 TIME_MIN=${TIME_MIN:-8}
 BUDGET=${BUDGET:-800000}
-BASELINE_SHAPE=${BASELINE_SHAPE:-"--envs 1024 --ppo.rollout-steps 20"}
+BASELINE_SHAPE=${BASELINE_SHAPE-"--envs 1024 --ppo.rollout-steps 20"}
+SWEEP_MIN=${SWEEP_MIN:-0}
 SEEDS=${SEEDS:-0}
 TRIALS=${TRIALS:-10}
 TRAIN_FLAGS=${TRAIN_FLAGS:-}
@@ -195,7 +198,7 @@ for section in "${sections[@]}"; do
     baselines)
       # shellcheck disable=SC2086
       run baselines $PY experiments/sweep_baselines.py --variants metamorph mlp gnn nm --seeds $SEEDS \
-        --parallel 4 --out "$OUT/baselines" -- --preset default --robots "$ROBOTS" --task ft \
+        --parallel 4 --time-limit-min "$SWEEP_MIN" --out "$OUT/baselines" -- --preset default --robots "$ROBOTS" --task ft \
         --total-steps "$BUDGET" $BASELINE_SHAPE --keep-checkpoints 1 $TRAIN_FLAGS ;;
     brax)
       # shellcheck disable=SC2086

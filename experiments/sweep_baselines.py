@@ -9,6 +9,9 @@ band) and tabulate the final returns.
     python experiments/sweep_baselines.py --variants metamorph mlp per_robot_mlp gnn nm npe hpe ao nmt \\
         --seeds 0 1 2 --out runs/baselines_ft -- --preset default --task ft
     python experiments/sweep_baselines.py --out runs/baselines_ft --plot-only   # redraw only
+    # in pieces of 9 minutes (e.g. one device call each): the same command again goes on
+    python experiments/sweep_baselines.py --variants metamorph mlp gnn nm --seeds 0 --parallel 4 \
+        --time-limit-min 9 --out runs/baselines_1e7 -- --preset default --task ft --total-steps 10000000
 
 Variants are the names of `mmjax.config.VARIANTS` (each a few `python -m mmjax.train` flags).
 Everything after ``--`` is given to every run first (preset, task, robots, budget), so all
@@ -16,7 +19,8 @@ variants share one configuration except their own flags and are trained by the s
 (variant, seed) is ``python -m mmjax.train <common flags> <variant flags> --seed S --out
 OUT/VARIANT/seed_S``, in this process or, with ``--subprocess``, in a fresh one each (GPU
 memory is freed between runs). A finished run is skipped and an unfinished one resumed, so a
-sweep can simply be started again after an interruption.
+sweep can simply be started again after an interruption; ``--time-limit-min`` bounds one call
+of it, resumed runs included.
 
 Outputs in OUT: ``baselines.png`` (the figure), ``final_returns.md`` (one row per variant:
 mean +- std over seeds of the final return, the seeds' values, parameters) and
@@ -34,6 +38,7 @@ import json
 import math
 import subprocess
 import sys
+import time
 import warnings
 from pathlib import Path
 
@@ -47,6 +52,10 @@ from mmjax.config import VARIANTS, load_json  # noqa: E402
 from mmjax.model import parameter_counts  # noqa: E402
 from mmjax.policy import model_spec  # noqa: E402
 from mmjax.metrics import read_csv  # noqa: E402
+
+
+# With a sweep time limit, a run is not started with fewer minutes left: it would spend them compiling.
+MIN_START_MIN = 1.0
 
 
 def run_dir(out: Path, variant: str, seed: int) -> Path:
@@ -75,11 +84,18 @@ def launch(args: list[str], in_subprocess: bool) -> int:
 
 
 def run_sweep(variants: list[str], seeds: list[int], out: Path, common: list[str],
-              in_subprocess: bool = False, log=print, parallel: int = 1) -> list[Path]:
+              in_subprocess: bool = False, log=print, parallel: int = 1,
+              time_limit_min: float = 0.0) -> list[Path]:
     """Train every (variant, seed) not finished yet; returns the run folders. With parallel > 1,
     up to that many runs at once, each in its own process logging to OUT/VARIANT/seed_S.log
     (on one GPU their compiles overlap on the host's cores and the device is shared, so compare
-    their curves by env steps, not by wall time)."""
+    their curves by env steps, not by wall time).
+
+    time_limit_min > 0 bounds the whole sweep: each run is started with the minutes left (its
+    trainer checkpoints and stops there), a run is not started with less than
+    `MIN_START_MIN` left, and calling the sweep again resumes where it stopped. This is how a
+    sweep longer than one job (a device call, a queue slot) is run in pieces."""
+    deadline = time.monotonic() + 60.0 * time_limit_min
     unknown = [v for v in variants if v not in VARIANTS]
     if unknown:
         raise SystemExit(f"unknown variants {unknown}; choose from {', '.join(VARIANTS)}")
@@ -98,15 +114,33 @@ def run_sweep(variants: list[str], seeds: list[int], out: Path, common: list[str
             args = ["--resume", str(path)] if state == "partial" else train_args(common, variant, seed, path)
             log(f"[sweep] {variant} seed {seed}: python -m mmjax.train {' '.join(args)}")
             todo.append((variant, seed, path, args))
+
+    def timed(variant, seed, args):
+        """args with the minutes left, or None when too few are left to start the run."""
+        if time_limit_min <= 0:
+            return args
+        left = (deadline - time.monotonic()) / 60.0
+        if left < MIN_START_MIN:
+            log(f"[sweep] {variant} seed {seed}: not started, {max(left, 0):.1f} min of the time limit left "
+                "(run the sweep again to go on)")
+            return None
+        return [*args, "--time-limit-min", f"{left:.2f}"]
+
     if parallel == 1:
         for variant, seed, _, args in todo:
+            args = timed(variant, seed, args)
+            if args is None:
+                continue
             code = launch(args, in_subprocess)
             if code != 0:
                 raise SystemExit(f"[sweep] {variant} seed {seed} failed with exit status {code}")
         return folders
 
     def launch_logged(job):
-        _, _, path, args = job
+        variant, seed, path, args = job
+        args = timed(variant, seed, args)
+        if args is None:
+            return 0
         path.parent.mkdir(parents=True, exist_ok=True)
         with open(path.parent / f"{path.name}.log", "a") as f:
             return subprocess.call([sys.executable, "-m", "mmjax.train", *args, "--progress", "False"],
@@ -259,12 +293,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--title", default="", help="the figure's title (default: the sweep folder's name)")
     parser.add_argument("--final-fraction", type=float, default=0.1,
                         help="final return = mean over this last fraction of iterations")
+    parser.add_argument("--time-limit-min", type=float, default=0.0,
+                        help="stop the whole sweep after this many minutes (every run checkpoints; "
+                             "run the sweep again to resume); 0 = none")
     args = parser.parse_args(argv)
     out = Path(args.out)
     if any(a == "--out" or a.startswith("--out=") or a == "--seed" or a.startswith("--seed=") for a in common):
         parser.error("--out and --seed are set per run by the sweep; do not give them after --")
+    if any(a == "--time-limit-min" or a.startswith("--time-limit-min=") for a in common):
+        parser.error("give --time-limit-min before -- (it bounds the whole sweep, resumed runs included)")
     if not args.plot_only:
-        run_sweep(args.variants, args.seeds, out, common, args.subprocess, parallel=args.parallel)
+        run_sweep(args.variants, args.seeds, out, common, args.subprocess, parallel=args.parallel,
+                  time_limit_min=args.time_limit_min)
     report(out, args.variants, args.final_fraction, title=args.title)
     return 0
 
