@@ -17,6 +17,7 @@ LAYERS: list[str] = [
     "unimals.robot",
     "unimals.state",
     "unimals.writer",
+    "unimals.reader",
     "unimals.generator",
     "unimals.mutations",
     "unimals.variants",

@@ -3,8 +3,12 @@ kinematics (limb_shape, joint_angle) variations of a robot folder.
 
     python -m unimals.variants --robots DIR --out DIR --kind KIND --per-robot 4 --seed S
 
-``DIR`` must hold robots written by :mod:`unimals.writer` (their metadata carries the generator
-state, ``unimal_state``, from which the varied robot is rebuilt and re-validated). Variant
+Each robot's generator state is varied and the robot rebuilt and re-validated. Robots written by
+:mod:`unimals.writer` carry that state in their metadata (``unimal_state``); for other
+MetaMorph-format files (the UNIMAL benchmark's) it is recovered from the XML by
+:mod:`unimals.reader`, and only if writing it again reproduces the file's model exactly. Kinds
+that keep the geometry keep the robot's own self-contact excludes; ``limb_shape`` recomputes
+them for the new shape. Variant
 ``i`` of robot ``NAME`` is ``NAME-KIND-i`` and uses its own random stream
 ``default_rng([S, crc32(NAME), kind number, i])``, so it does not depend on the folder's order.
 
@@ -39,7 +43,8 @@ from tqdm import tqdm
 
 from unimals.design_space import DEFAULT, VARIANT_RANGES, DesignSpace, allowed_joint_ranges
 from unimals.state import RobotState, base_contact_pairs, update_head_height
-from unimals.writer import check_validity, load_state, save_robot
+from unimals.reader import file_excludes, robot_state, roundtrip_problems
+from unimals.writer import check_validity, save_robot
 
 KINDS = ("armature", "density", "damping", "gear", "limb_shape", "joint_angle")
 
@@ -133,15 +138,22 @@ def main(argv: list[str] | None = None) -> int:
     n = 0
     for f in tqdm(files, disable=args.quiet, desc=f"{args.kind} variants"):
         name = f.stem
+        xml = Path(args.robots) / "xml" / f"{name}.xml"
         try:
-            state = load_state(f)
-        except ValueError as e:
+            state = robot_state(args.robots, name)
+            problems = roundtrip_problems(xml, state)
+        except (OSError, ValueError) as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
+        if problems:
+            print(f"error: {xml}: written again from its state it differs ({'; '.join(problems)}), so its "
+                  "variants would change more than their kind", file=sys.stderr)
+            return 2
+        excludes = None if args.kind == "limb_shape" else file_excludes(xml)
         for i in range(args.per_robot):
             v = make_variant(state, args.kind, variant_rng(args.seed, name, args.kind, i))
             extra = {"variant": {"kind": args.kind, "of": name, "index": i, "seed": args.seed}}
-            save_robot(v, args.out, f"{name}-{args.kind}-{i}", extra=extra, strict=False)
+            save_robot(v, args.out, f"{name}-{args.kind}-{i}", extra=extra, strict=False, excludes=excludes)
             n += 1
     print(f"wrote {n} {args.kind} variants of {len(files)} robots to {args.out}")
     return 0

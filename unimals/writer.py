@@ -321,9 +321,11 @@ def design_space_problems(
     type (x, y or x then y; hinges are the only joint type); joint ranges contain 0 and are
     increasing; limb groups are lone limbs or pairs; the tree is consistent; orientations lie on
     the design-space grid with the limb pointing into the lower hemisphere; bilateral symmetry
-    (COM y exactly 0) and no self-intersection at rest outside the allowed pairs; the torso
-    stands at the head height. With ``strict`` also: heights, radii, densities, gears
-    and joint ranges take design-space values (variants relax this).
+    (COM y exactly 0) and no self-intersection at rest outside the allowed pairs. With
+    ``strict`` also: heights, radii, densities, gears and joint ranges take design-space values
+    and the torso stands at the head height. Variants relax this: one that keeps the geometry
+    keeps its robot's start height, which in the benchmark's files follows their own tip
+    markers (:mod:`unimals.reader`).
     """
     p: list[str] = []
     if state.num_limbs > space.max_limbs:
@@ -384,7 +386,7 @@ def design_space_problems(
     if not v.ok:
         p.append(v.reason)
     z = head_height(state, space)
-    if abs(state.torso_z - z) > 1e-9:
+    if strict and abs(state.torso_z - z) > 1e-9:
         p.append(f"torso z {state.torso_z} is not the head height {z} of the design space")
     return p
 
@@ -446,11 +448,13 @@ def save_robot(
     extra: dict[str, Any] | None = None,
     strict: bool = True,
     space: DesignSpace = DEFAULT,
+    excludes: Iterable[tuple[str, str]] | None = None,
 ) -> tuple[Path, Path]:
     """Validates, finalises and writes ``out_dir/xml/NAME.xml`` and ``out_dir/metadata/NAME.json``.
-    Raises :class:`DesignSpaceError` for a robot outside the design space (nothing is written)."""
+    Raises :class:`DesignSpaceError` for a robot outside the design space (nothing is written).
+    ``excludes``: the self-contact excludes to write (default: computed at rest)."""
     validate(state, name, strict=strict, space=space)
-    text = robot_xml(state, space=space)
+    text = robot_xml(state, space=space, excludes=excludes)
     out = Path(out_dir)
     (out / "xml").mkdir(parents=True, exist_ok=True)
     (out / "metadata").mkdir(parents=True, exist_ok=True)
