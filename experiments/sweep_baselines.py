@@ -185,7 +185,7 @@ def collect(out: Path, variants: list[str] | None = None, fraction: float = 0.1)
     result = {}
     for variant in order:
         runs = sorted((out / variant).glob("seed_*/metrics.csv"), key=lambda p: int(p.parent.name[5:]))
-        seeds, curves, finals, steps = [], [], [], None
+        seeds, curves, finals, steps, ends = [], [], [], None, []
         for csv_path in runs:
             _, rows = read_csv(csv_path)
             if not rows:
@@ -194,6 +194,7 @@ def collect(out: Path, variants: list[str] | None = None, fraction: float = 0.1)
             curves.append(np.array([r.get("mean_return", math.nan) for r in rows], float))
             finals.append(final_return(rows, fraction))
             run_steps = np.array([r["env_steps"] for r in rows], float)
+            ends.append(int(run_steps[-1]))
             steps = run_steps if steps is None or len(run_steps) < len(steps) else steps
         if not seeds:
             continue
@@ -203,6 +204,7 @@ def collect(out: Path, variants: list[str] | None = None, fraction: float = 0.1)
             "steps": steps[:n],
             "curves": np.stack([c[:n] for c in curves]),
             "final": finals,
+            "env_steps": ends,
             "params": parameter_count(runs[0].parent),
         }
     return result
@@ -218,21 +220,22 @@ def _mean_std(values) -> tuple[float, float]:
 
 def write_tables(results: dict, out: Path) -> tuple[Path, Path]:
     md, csv_path = out / "final_returns.md", out / "final_returns.csv"
-    lines = ["| variant | flags | final return (mean ± std) | seeds | per seed | parameters |",
-             "| --- | --- | --- | --- | --- | --- |"]
+    lines = ["| variant | flags | final return (mean ± std) | seeds | per seed | env steps per seed | parameters |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
     for variant, r in results.items():
         mean, std = _mean_std(r["final"])
         flags = " ".join(VARIANTS.get(variant, ())) or "(default)"
         per_seed = ", ".join(f"{x:.2f}" for x in r["final"])
         params = f"{r['params']:,}" if r["params"] is not None else "?"
-        lines.append(f"| {variant} | `{flags}` | {mean:.2f} ± {std:.2f} | {len(r['seeds'])} | {per_seed} | {params} |")
+        steps = ", ".join(f"{n:,}" for n in r["env_steps"])
+        lines.append(f"| {variant} | `{flags}` | {mean:.2f} ± {std:.2f} | {len(r['seeds'])} | {per_seed} | {steps} | {params} |")
     md.write_text("\n".join(lines) + "\n")
     with open(csv_path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["variant", "seed", "final_return", "env_steps", "parameters"])
         for variant, r in results.items():
-            for seed, value in zip(r["seeds"], r["final"]):
-                w.writerow([variant, seed, value, int(r["steps"][-1]), r["params"]])
+            for seed, value, n in zip(r["seeds"], r["final"], r["env_steps"]):
+                w.writerow([variant, seed, value, n, r["params"]])
     return md, csv_path
 
 
@@ -270,6 +273,10 @@ def report(out: Path, variants: list[str] | None = None, fraction: float = 0.1, 
     md, csv_path = write_tables(results, out)
     figure = plot(results, out, title)
     log(md.read_text().rstrip())
+    ends = {n for r in results.values() for n in r["env_steps"]}
+    if len(ends) > 1:
+        log(f"[sweep] the runs end at different env steps ({min(ends):,} to {max(ends):,}): not an equal "
+            "budget yet, so the final returns are not comparable (run the sweep again to go on)")
     log(f"[sweep] wrote {figure}, {md}, {csv_path}")
     return results
 

@@ -406,6 +406,23 @@ def test_sweep_final_return_and_bands():
     assert (mean, std) == (2.0, pytest.approx(np.sqrt(2.0)))
 
 
+def test_sweep_report_says_when_runs_end_at_different_env_steps(tmp_path):
+    """Runs cut by a time limit end at different env steps: the table gives each run's, and the
+    report says the final returns are not comparable yet."""
+    sweep = load_script("sweep_baselines")
+    for variant, n in (("mlp", 4), ("gnn", 2)):
+        run = tmp_path / variant / "seed_0"
+        run.mkdir(parents=True)
+        lines = ["iteration,env_steps,mean_return"] + [f"{i + 1},{32 * (i + 1)},{float(i)}" for i in range(n)]
+        (run / "metrics.csv").write_text("\n".join(lines) + "\n")
+    logs = []
+    sweep.report(tmp_path, ["mlp", "gnn"], log=logs.append)
+    table = (tmp_path / "final_returns.md").read_text()
+    assert "| mlp | `--model.arch mlp` | 3.00 ± 0.00 | 1 | 3.00 | 128 |" in table
+    assert "| gnn |" in table and "| 64 |" in table
+    assert any("different env steps (64 to 128)" in line for line in logs)
+
+
 def test_real_env_observations_carry_the_robots_trees():
     """The real env's parent table (read by the GNN and the augmentation, `Obs.limb_parent`)
     is each robot's own tree in token order, padded with -1 (host side: no MJX compile; the
