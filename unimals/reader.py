@@ -128,7 +128,9 @@ def state_from_mjcf(xml_path: str | os.PathLike, metadata: dict | None = None,
                 if letter not in ("x", "y"):
                     raise ReadError(f"{path}: joint {jname!r} is not limbx/<i> or limby/<i>")
                 lo, hi = (_number(v) for v in j.get("range", "-120 120").split())
-                hinges.append(Hinge(axis=letter, range=(lo, hi), gear=gears.get(jname, 1),
+                if jname not in gears:
+                    raise ReadError(f"{path}: joint {jname!r} has no motor")
+                hinges.append(Hinge(axis=letter, range=(lo, hi), gear=gears[jname],
                                     armature=float(j.get("armature")) if j.get("armature") else None,
                                     damping=float(j.get("damping")) if j.get("damping") else None))
             mid = child.find(f"./site[@name='limb/mid/{k}']")
