@@ -228,7 +228,8 @@ def write_tables(results: dict, out: Path) -> tuple[Path, Path]:
         per_seed = ", ".join(f"{x:.2f}" for x in r["final"])
         params = f"{r['params']:,}" if r["params"] is not None else "?"
         steps = ", ".join(f"{n:,}" for n in r["env_steps"])
-        lines.append(f"| {variant} | `{flags}` | {mean:.2f} ± {std:.2f} | {len(r['seeds'])} | {per_seed} | {steps} | {params} |")
+        lines.append(f"| {variant} | `{flags}` | {mean:.2f} ± {std:.2f} | {len(r['seeds'])} | {per_seed} "
+                     f"| {steps} | {params} |")
     md.write_text("\n".join(lines) + "\n")
     with open(csv_path, "w", newline="") as f:
         w = csv.writer(f)
