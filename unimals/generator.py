@@ -51,6 +51,7 @@ from unimals.state import (
     draw_hinges,
     growth_sites,
     limb_index,
+    link_mirror_sites,
     update_head_height,
 )
 from unimals.writer import check_validity
@@ -150,10 +151,7 @@ def grow_limb(state: RobotState, rng: np.random.Generator, space: DesignSpace = 
         state.contact_pairs = allowed
         state.limb_list.append([limb.idx for limb in new])
         if count == 2:
-            a, b = new[0].idx, new[1].idx
-            for kind in ("mid", "btm"):
-                state.mirror_sites[f"limb/{kind}/{a}"] = f"limb/{kind}/{b}"
-                state.mirror_sites[f"limb/{kind}/{b}"] = f"limb/{kind}/{a}"
+            link_mirror_sites(state, new[0].idx, new[1].idx)
         state.limb_idx += count
         added = count
         break

@@ -43,8 +43,7 @@ from unimals.state import (
     base_contact_pairs,
     limb_geom,
     limb_index,
-    parent_radius,
-    site_local,
+    link_mirror_sites,
 )
 from unimals.writer import load_state, robot_xml
 
@@ -141,11 +140,9 @@ def state_from_mjcf(xml_path: str | os.PathLike, metadata: dict | None = None,
             pos = _floats(child.get("pos", "0 0 0"))
             sites = [TORSO] if parent == TORSO else [f"limb/mid/{limb_index(parent)}",
                                                        f"limb/btm/{limb_index(parent)}"]
-            off = sph_sym(parent_radius(state, limb), theta, phi, space.decimals)
             for s in sites:  # the original adds without rounding: compare up to float noise
-                at = site_local(state, s, space)
-                if np.allclose([at[i] + off[i] for i in range(3)], pos, rtol=0, atol=1e-9):
-                    limb.site = s
+                limb.site = s
+                if np.allclose(limb_geom(state, limb, space).pos, pos, rtol=0, atol=1e-9):
                     break
             else:
                 raise ReadError(f"{path}: limb {name!r}: its position {pos} is at none of {sites}")
@@ -166,13 +163,9 @@ def state_from_mjcf(xml_path: str | os.PathLike, metadata: dict | None = None,
     groups = [list(p) for p in pairs] + [[k] for k in state.limbs if k not in paired]
     state.limb_list = sorted(groups, key=min)
     for a, b in (g for g in state.limb_list if len(g) == 2):
-        for kind in ("mid", "btm"):
-            state.mirror_sites[f"limb/{kind}/{a}"] = f"limb/{kind}/{b}"
-            state.mirror_sites[f"limb/{kind}/{b}"] = f"limb/{kind}/{a}"
+        link_mirror_sites(state, a, b)
     state.contact_pairs = base_contact_pairs(state)
     state.limb_idx = max(state.limbs, default=-1) + 1
-    for limb in state.limbs.values():  # every limb's geometry must be derivable (the writer's check)
-        limb_geom(state, limb, space)
     return state
 
 

@@ -345,6 +345,13 @@ def growth_sites(state: RobotState) -> list[tuple[str, str]]:
     return grow + mirror
 
 
+def link_mirror_sites(state: RobotState, a: int, b: int) -> None:
+    """Record limbs a and b as a mirrored pair: each one's mid and btm sites mirror the other's."""
+    for kind in ("mid", "btm"):
+        state.mirror_sites[f"limb/{kind}/{a}"] = f"limb/{kind}/{b}"
+        state.mirror_sites[f"limb/{kind}/{b}"] = f"limb/{kind}/{a}"
+
+
 def base_contact_pairs(state: RobotState) -> set[tuple[str, str]]:
     """The allowed pairs implied by the tree: every limb with its parent geom and the two limbs
     of a pair grown on one shared site (what ``contact_pairs`` accumulates as ``grow_limb`` commits limbs)."""
