@@ -306,9 +306,12 @@ def main(argv: list[str] | None = None) -> int:
                              "run the sweep again to resume); 0 = none")
     args = parser.parse_args(argv)
     out = Path(args.out)
-    if any(a == "--out" or a.startswith("--out=") or a == "--seed" or a.startswith("--seed=") for a in common):
+    def given(flag: str) -> bool:
+        return any(a == flag or a.startswith(flag + "=") for a in common)
+
+    if given("--out") or given("--seed"):
         parser.error("--out and --seed are set per run by the sweep; do not give them after --")
-    if any(a == "--time-limit-min" or a.startswith("--time-limit-min=") for a in common):
+    if given("--time-limit-min"):
         parser.error("give --time-limit-min before -- (it bounds the whole sweep, resumed runs included)")
     if not args.plot_only:
         run_sweep(args.variants, args.seeds, out, common, args.subprocess, parallel=args.parallel,
