@@ -31,11 +31,12 @@ from mmjax.run import build_run, programs
 MIB = 2**20
 
 
-def parts(carry, depth: int = 2, expand: str = "env/data/_impl") -> dict[str, int]:
-    """Bytes per subtree of what a checkpoint of the carry stores (`to_saveable`: PRNG keys as
-    their raw words, empty arrays left out), `depth` path parts deep; below `expand`, per leaf."""
+def parts(carry, depth: int = 2, expand: str = "env/data/_impl", stored: bool = False) -> dict[str, int]:
+    """Bytes per subtree of the carry in memory (PRNG keys as their raw words, empty arrays left
+    out) or, ``stored``, of what a checkpoint of it stores (`to_saveable`: without the physics
+    the next step recomputes), `depth` path parts deep; below `expand`, per leaf."""
     out: dict[str, int] = {}
-    for path, leaf in jax.tree_util.tree_flatten_with_path(to_saveable(carry))[0]:
+    for path, leaf in jax.tree_util.tree_flatten_with_path(to_saveable(carry, lean=stored))[0]:
         name = jax.tree_util.keystr(path, simple=True, separator="/")
         keep = expand.count("/") + 2 if name.startswith(expand + "/") else depth
         key = "/".join(name.split("/")[:keep])
@@ -59,6 +60,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{total / MIB:.1f} MiB in memory")
     for name, n in sorted(sizes.items(), key=lambda kv: -kv[1])[: args.top]:
         print(f"  {n / MIB:9.2f} MiB  {name}")
+    kept = sum(parts(carry, stored=True).values())
+    print(f"of it a checkpoint stores {kept / MIB:.1f} MiB (the physics the next step recomputes left out)")
 
     env, state = run.env, carry.env
     probs = jnp.full((env.num_robots,), 1.0 / env.num_robots)

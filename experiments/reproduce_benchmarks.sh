@@ -25,6 +25,8 @@
 #   profile      where an iteration's time goes (rollout / update / iteration, float32 vs
 #                bfloat16, PROFILE_SHAPES) and env-only steps/s of every task, one process each
 #   train        the default training run on the robots, TIME_MIN minutes
+#   ft1e8        the 1e8-step run on flat terrain (issue 21), TIME_MIN minutes a call: continued from
+#                FT_RUN or from the pack kept in FT_PACK, then packed into OUT/ft_1e8_run
 #   baselines    MetaMorph vs MLP vs GNN vs NM at an equal budget of BUDGET env steps
 #   zeroshot     the trained run on the test robots and the six variant kinds
 #   trace        a jax.profiler trace of one warm default iteration, by phase and op category
@@ -55,7 +57,9 @@
 # (baselines, default "0"), TRIALS (zeroshot, default 10), MAX_ENVS (zeroshot: envs per batch,
 # default 8192), ZS_RUN (the run zeroshot evaluates, default OUT/train_ft; e.g. OUT/baselines/metamorph/seed_0), TRAIN_FLAGS (more
 # `python -m mmjax.train` flags for train and baselines, e.g. "--model.matmul-dtype bfloat16"),
-# BRAX_BUDGET (brax, default 5242880: 64 iterations of the default preset, 16 Brax epochs of 4).
+# BRAX_BUDGET (brax, default 5242880: 64 iterations of the default preset, 16 Brax epochs of 4),
+# FT_RUN (ft1e8: the run folder, default /tmp/ft), FT_PACK (ft1e8: the pack it continues from,
+# default experiments/ft_1e8_run).
 # Timed pieces take a file lock (MMJAX_BENCH_LOCK) so that concurrent benchmark processes compile
 # together but never time together.
 set -euo pipefail
@@ -74,6 +78,8 @@ TRIALS=${TRIALS:-10}
 TRAIN_FLAGS=${TRAIN_FLAGS:-}
 MAX_ENVS=${MAX_ENVS:-8192}
 ZS_RUN=${ZS_RUN:-$OUT/train_ft}
+FT_RUN=${FT_RUN:-/tmp/ft}
+FT_PACK=${FT_PACK:-experiments/ft_1e8_run}
 BRAX_BUDGET=${BRAX_BUDGET:-5242880}
 export MMJAX_BENCH_LOCK=${MMJAX_BENCH_LOCK:-$OUT/.bench.lock}
 export XLA_PYTHON_CLIENT_PREALLOCATE=${XLA_PYTHON_CLIENT_PREALLOCATE:-false}
@@ -195,6 +201,20 @@ for section in "${sections[@]}"; do
       # shellcheck disable=SC2086
       run train $PY -m mmjax.train --robots "$ROBOTS" --out "$OUT/train_ft" --time-limit-min "$TIME_MIN" \
         --keep-checkpoints 1 $TRAIN_FLAGS ;;
+    ft1e8)
+      # The 1e8-step run, TIME_MIN minutes a call: resumed from FT_RUN when that folder holds it (a
+      # warm machine), else from the pack kept in the repository, else started; then packed into
+      # OUT/ft_1e8_run (pieces of 15 MiB) to replace FT_PACK for the next machine.
+      if [[ ! -f "$FT_RUN/config.json" && -f "$FT_PACK/manifest.json" ]]; then
+        run ft1e8_unpack $PY -m mmjax.checkpoint unpack "$FT_PACK" "$FT_RUN"
+      fi
+      if [[ -f "$FT_RUN/config.json" ]]; then
+        run ft1e8 $PY -m mmjax.train --resume "$FT_RUN" --robots "$ROBOTS" --time-limit-min "$TIME_MIN" --progress False
+      else
+        run ft1e8 $PY -m mmjax.train --preset default --robots "$ROBOTS" --out "$FT_RUN" --keep-checkpoints 1 \
+          --checkpoint-every 10 --time-limit-min "$TIME_MIN" --progress False
+      fi
+      run ft1e8_pack $PY -m mmjax.checkpoint pack "$FT_RUN" "$OUT/ft_1e8_run" ;;
     baselines)
       # shellcheck disable=SC2086
       run baselines $PY experiments/sweep_baselines.py --variants metamorph mlp gnn nm --seeds $SEEDS \

@@ -46,6 +46,11 @@ from mmjax.template import PAIR_OFF_MARGIN, Template, static_differences
 NO_COMMAND_BUFFERS_FLAG = "--xla_gpu_enable_command_buffer="
 RESET_NOISE = 0.005  # half-width of the uniform reset noise on every real qpos and qvel entry
 BACKENDS = ("jax", "warp")
+# The fields of ``mjx.Data`` that a step reads: MuJoCo's integration state (``mjSTATE_INTEGRATION``
+# of ``mj_getState``). On the JAX backend the step's forward pass recomputes every other field
+# from these before reading it, so a saved state needs no more of the physics than them.
+INTEGRATION_STATE = ("time", "qpos", "qvel", "act", "history", "qacc_warmstart", "plugin_state", "ctrl",
+                     "qfrc_applied", "xfrc_applied", "eq_active", "mocap_pos", "mocap_quat", "userdata")
 
 # Warp's own tables of its fields: which model fields may be per world, and every field's rank
 # with the world axis (a field that has it one axis more than put_model gives is per world).

@@ -215,6 +215,44 @@ def test_nan_env_is_reset_and_counted(ft):
     assert np.asarray(s2.step_count[:2]).tolist() == [0, 0]
 
 
+def test_checkpointed_state_steps_as_the_whole_state(ft):
+    """What a checkpoint keeps of the env state (`mmjax.checkpoint.to_saveable`: of the MJX data,
+    the integration state and what the step reads of it) restored into a fresh state steps as the
+    whole state does, bit for bit: after one step every field but the leftover physics of the
+    rolled-back envs, after two every field. The state is in contact (constraint forces on), and
+    envs 0 (a NaN velocity) and 1 (a velocity past the limit) are rolled back after their step,
+    which makes the step observe the previous state's kinematics."""
+    from mmjax.checkpoint import _leaves, from_saveable, to_saveable
+
+    env, reset, step = ft
+    rng = np.random.default_rng(3)
+    actions = [jnp.asarray(rng.uniform(-1, 1, (4, 24)), jnp.float32) for _ in range(12)]
+    s = reset(jax.random.PRNGKey(11), HALF)
+    for a in actions[:10]:
+        s = step(s, a, HALF)
+    assert np.abs(np.asarray(s.data._impl.efc_force)).max() > 0 and np.abs(np.asarray(s.data.qacc_warmstart)).max() > 0
+    s = _replace_data(s, qvel=s.data.qvel.at[0, 3].set(jnp.nan).at[1, 7].set(1e6))
+    fresh = reset(jax.random.PRNGKey(99), HALF)
+    restored = from_saveable(jax.device_get(to_saveable({"env": s})), {"env": fresh})["env"]
+    left_out = {"/".join(p) for p, _, recomputed in _leaves(s) if recomputed}
+    assert "data/_impl/efc_J" in left_out and not {"data/qpos", "data/qacc_warmstart", "data/xpos"} & left_out
+
+    def differing(a, b, skip=()):
+        flat = lambda t: {"/".join(p): np.asarray(x) for p, x, _ in _leaves(t)}  # noqa: E731
+        fa, fb = flat(a), flat(b)
+        assert fa.keys() == fb.keys()
+        return [k for k in fa if k not in skip and not np.array_equal(fa[k], fb[k], equal_nan=True)]
+
+    assert not differing(s, restored, skip=left_out)
+    assert "data/_impl/efc_J" in differing(s, restored)  # the fresh state's physics, not the saved one
+
+    a1, b1 = step(s, actions[10], HALF), step(restored, actions[10], HALF)
+    assert np.asarray(a1.info["nan_reset"]).tolist() == [True, True, False, False]
+    assert not differing(a1, b1, skip=left_out), differing(a1, b1, skip=left_out)
+    a2, b2 = step(a1, actions[11], HALF), step(b1, actions[11], HALF)
+    assert not differing(a2, b2), differing(a2, b2)
+
+
 FALL_RATIO = {"ft": 0.5, "vt": 0.3}  # the reference's ENV.STAND_HEIGHT_RATIO per task
 UPSIDE_DOWN = jnp.asarray([0.0, 1.0, 0.0, 0.0])  # 180 degrees about x: limbs up, the torso sphere lowest
 

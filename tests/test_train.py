@@ -22,7 +22,9 @@ from mujoco import mjx
 
 from mmjax import config as C
 from mmjax import physics, train
-from mmjax.checkpoint import Checkpointer, restore_subtrees
+from mmjax.checkpoint import Checkpointer, complete_steps, restore_subtrees
+from mmjax.checkpoint import main as checkpoint_main
+from mmjax.envs.core import CHECKPOINTED_DATA
 from mmjax.metrics import TIMING_COLUMNS, MetricsLogger, read_csv
 from mmjax.rollout import episode_metrics, init_episode_stats, update_episode_stats, window_means
 from mmjax.template import build_template
@@ -62,7 +64,8 @@ def leaves_by_path(tree) -> dict:
     """A pytree's leaves as numpy arrays keyed by their path (typed PRNG keys as their raw data)."""
     def plain(x):
         return np.asarray(jax.random.key_data(x) if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key) else x)
-    return {jax.tree_util.keystr(p): plain(x) for p, x in jax.tree_util.tree_leaves_with_path(tree)}
+    return {jax.tree_util.keystr(p, simple=True, separator="/"): plain(x)
+            for p, x in jax.tree_util.tree_leaves_with_path(tree)}
 
 
 def reproducible(rows):
@@ -273,7 +276,8 @@ def test_background_compile_returns_its_result_and_raises_its_error():
 
 def test_checkpoint_size_parts_sum_the_leaves_by_subtree():
     """experiments/checkpoint_size.py's breakdown: bytes per subtree two levels deep, per leaf
-    below the expanded one, typed PRNG keys as their raw uint32 words; the parts add up."""
+    below the expanded one, typed PRNG keys as their raw uint32 words; the parts add up. What a
+    checkpoint stores of MJX data: its kept fields only."""
     script = load_script("checkpoint_size")
     tree = {"env": {"data": {"qpos": jnp.zeros((4, 3)), "_impl": {"efc_J": jnp.zeros((4, 5, 3)), "M": jnp.zeros(6)}},
                     "obs": jnp.zeros(2, jnp.int8)},
@@ -281,6 +285,11 @@ def test_checkpoint_size_parts_sum_the_leaves_by_subtree():
     parts = script.parts(tree)
     assert parts == {"env/data": 48, "env/data/_impl/efc_J": 240, "env/data/_impl/M": 24, "env/obs": 2,
                      "train/params": 24, "key": 8}
+    data = physics.batch_data(build_template(load_robot_dir(REPO / "tests" / "robots")), 2)
+    memory, stored = script.parts({"env": {"data": data}}), script.parts({"env": {"data": data}}, stored=True)
+    assert "env/data/_impl/efc_J" in memory and "env/data" in memory
+    kept = sum(np.asarray(getattr(data, f)).nbytes for f in CHECKPOINTED_DATA)
+    assert stored == {"env/data": kept} and kept < sum(memory.values()) / 3
 
 
 def test_metrics_csv_leaves_unmeasured_cells_empty_and_grows_its_header(tmp_path):
@@ -302,9 +311,11 @@ def test_metrics_csv_leaves_unmeasured_cells_empty_and_grows_its_header(tmp_path
 
 def test_checkpoint_restores_every_leaf_of_an_mjx_carry(tmp_path):
     """Checkpointer.save then restore into a template whose every leaf differs (as a resume
-    restores into a fresh carry): each leaf comes back as saved, the MJX data's solver warm start
-    and contact buffers, the per-env terrain and a typed PRNG key included; empty leaves are
-    rebuilt from the template."""
+    restores into a fresh carry): each leaf comes back as saved, the MJX data's integration state
+    (the solver warm start included) and what the env's step reads of it, the per-env terrain and
+    a typed PRNG key included; the physics fields the next step recomputes are not stored and,
+    like empty leaves, come from the template (`test_checkpointed_state_steps_as_the_whole_state`
+    in test_envs.py shows that the env steps the same from it)."""
     template = build_template(load_robot_dir(REPO / "tests" / "robots"))
     data = physics.batch_data(template, 2)
     rng = np.random.default_rng(0)
@@ -334,9 +345,14 @@ def test_checkpoint_restores_every_leaf_of_an_mjx_carry(tmp_path):
     a, b, f = leaves_by_path(restored), leaves_by_path(saved), leaves_by_path(fresh)
     assert a.keys() == b.keys()
     assert any("qacc_warmstart" in n for n in a) and any("terrain" in n for n in a)
+    kept = ["env/data/" + n for n in CHECKPOINTED_DATA]
+    recomputed = [k for k in a if k.startswith("env/data/") and k not in kept]
+    assert "env/data/_impl/efc_J" in recomputed and "env/data/xpos" not in recomputed
     for k in a:
-        assert a[k].dtype == b[k].dtype and np.array_equal(a[k], b[k]), k
         assert np.size(b[k]) == 0 or not np.array_equal(b[k], f[k]), k  # the template differed
+        assert a[k].dtype == b[k].dtype and np.array_equal(a[k], f[k] if k in recomputed else b[k]), k
+    stored = restore_subtrees(tmp_path / "checkpoints", 1, ["env"])[0]["env"]["data"]
+    assert "qpos" in stored and "efc_J" not in stored.get("_impl", {})
 
 
 def test_metrics_csv_truncation_drops_rows_after_checkpoint_and_partial_lines(tmp_path):
@@ -378,8 +394,21 @@ def test_output_layout_and_resume_equals_uninterrupted(tmp_path):
     split = tmp_path / "split"
     summary = train.run(tiny(split, n + m), stop_after=n)
     assert summary["iterations"] == [0, n] and not summary["finished"]
-    moved = tmp_path / "moved"  # a run folder resumes where it is, not where it was written
-    split.rename(moved)
+    # Moved to another machine as pieces of a bounded size (`python -m mmjax.checkpoint pack`,
+    # then unpack there): a run folder resumes where it is, not where it was written.
+    packed, moved = tmp_path / "packed", tmp_path / "moved"
+    assert checkpoint_main(["pack", str(split), str(packed), "--piece-mib", "0.05"]) == 0
+    manifest = json.loads((packed / "manifest.json").read_text())
+    assert manifest["checkpoint"] == n and manifest["meta"]["iteration"] == n and len(manifest["pieces"]) > 1
+    assert all(p["bytes"] <= 0.05 * 2**20 for p in manifest["pieces"])
+    assert sorted(x.name for x in packed.iterdir()) == ["manifest.json"] + [p["name"] for p in manifest["pieces"]]
+    assert checkpoint_main(["unpack", str(packed), str(moved)]) == 0
+    assert complete_steps(moved / "checkpoints") == [n] and complete_steps(split / "checkpoints") == [2, n]
+    assert (moved / "metrics.csv").read_bytes() == (split / "metrics.csv").read_bytes()
+    assert checkpoint_main(["unpack", str(packed), str(moved)]) == 2  # never over a run
+    last = packed / manifest["pieces"][-1]["name"]
+    last.write_bytes(last.read_bytes()[:-1] + b"?")
+    assert checkpoint_main(["unpack", str(packed), str(tmp_path / "other")]) == 2  # a damaged piece
     as_old_version(moved)  # and one written by an older version resumes the same
     assert train.main(["--resume", str(moved)]) == 0
     split = moved
@@ -614,7 +643,7 @@ def test_run_on_terrain_resumes_exactly(terrain_first_session):
     _, again = read_csv(out / "metrics.csv")
     same_rows(rows, again)
     # Not only the metrics: the whole final state (env with its MJX data, parameters, statistics),
-    # bit for bit; and the state the run resumed from was in contact (constraint forces on).
+    # bit for bit; and the state the run resumed from was in contact (a solver warm start).
     parts = ["env", "train/params", "obs_stats", "reward_scaler"]
     resumed_state, _ = restore_subtrees(out / "checkpoints", last, parts)
     straight, _ = restore_subtrees(tmp / "uninterrupted", last, parts)
@@ -622,10 +651,8 @@ def test_run_on_terrain_resumes_exactly(terrain_first_session):
     assert a.keys() == b.keys() and len(a) > 10
     differ = [k for k in a if not np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f")]
     assert not differ, differ
-    start, _ = restore_subtrees(out / "checkpoints", TERRAIN_RESUME,
-                                ["env/data/qacc_warmstart", "env/data/_impl/efc_force"])
+    start, _ = restore_subtrees(out / "checkpoints", TERRAIN_RESUME, ["env/data/qacc_warmstart"])
     assert np.abs(start["env"]["data"]["qacc_warmstart"]).max() > 0
-    assert np.abs(start["env"]["data"]["_impl"]["efc_force"]).max() > 0
     sessions = json.loads((out / "summary.json").read_text())
     assert [s["iterations"] for s in sessions] == [[0, TERRAIN_ITERATIONS], [TERRAIN_RESUME, TERRAIN_ITERATIONS]]
     assert sessions[1]["compile_s"] < sessions[0]["compile_s"]  # loaded from the cache

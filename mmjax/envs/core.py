@@ -44,6 +44,12 @@ from mmjax.template import Template, build_template, contact_cap
 
 FALL_RATIOS = {"ft": 0.5, "vt": 0.3, "obstacles": 0.5, "cylinders": 0.5, "escape": 0.5}
 TORSO = 1  # MuJoCo body id of the torso (template slot 0)
+# What `Env.step` reads of the previous state's ``mjx.Data`` besides the integration state: the
+# torso's position (the reward's displacement) and what `Env.observe` reads of a state that is
+# kept after a non-finite step. A checkpoint of the env state keeps these and
+# `physics.INTEGRATION_STATE` and leaves the rest out (`mmjax.checkpoint`).
+STEP_READS = ("xpos", "xquat", "xmat", "cdof", "subtree_com")
+CHECKPOINTED_DATA = physics.INTEGRATION_STATE + STEP_READS
 
 
 @flax.struct.dataclass
