@@ -82,8 +82,7 @@ def to_saveable(tree, lean: bool = True) -> dict:
     types are. Typed PRNG keys become their raw uint32 data; empty arrays (e.g. a (N, 0)
     heightmap), which Orbax refuses, are left out, and (``lean``) so are the physics fields the
     next step recomputes (`_leaves`: of the MJX data, only the integration state and what the
-    env's step reads of it are kept, a tenth of it in memory). Both are rebuilt from the template
-    on restore."""
+    env's step reads of it are kept). Both are rebuilt from the template on restore."""
     out: dict = {}
     for parts, leaf, recomputed in _leaves(tree):
         if (lean and recomputed) or np.size(leaf) == 0:

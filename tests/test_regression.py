@@ -28,8 +28,11 @@ RECORDED = HERE / "regression"
 TIMING = ("time_s", "steps_per_s", "iteration_s")
 RTOL, ATOL = 1e-5, 1e-7
 # explained_variance is 1 - Var(ret - v) / Var(ret): float32 rounds it in units of 1's ulp (1.2e-7)
-# whatever its value, so near 0 a relative tolerance would demand more than float32 holds.
-ATOL_OF = {"explained_variance": 1e-6}
+# whatever its value, so near 0 a relative tolerance would demand more than float32 holds. The
+# policy loss likewise: a mean of terms of order 1 (normalised advantages times ratios) that
+# nearly cancel, so its rounding is of their size, not of the mean's (seen: 1.1e-7 at -8.5e-5
+# with the same JAX and MJX, on another day's install).
+ATOL_OF = {"explained_variance": 1e-6, "policy_loss": 1e-6}
 
 RUNS = {
     # The real env: the two hand robots on flat terrain (a small template, quicker to compile
