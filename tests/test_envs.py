@@ -1,7 +1,8 @@
 """The tasks (mmjax.envs): token layout by hand and against native MuJoCo, reward sign and scale,
 fall / edge termination, truncation at the limit, NaN reset, auto-reset with a new robot,
 terrain statistics, heightmap grid and orientation (and physics = heightmap via MuJoCo ray casts),
-and the rollout command's argument errors. Compiled functions are shared per module."""
+what a checkpoint keeps of the env state, and the rollout command's argument errors. Compiled
+functions are shared per module."""
 
 from pathlib import Path
 
@@ -215,6 +216,7 @@ def test_nan_env_is_reset_and_counted(ft):
     assert np.asarray(s2.step_count[:2]).tolist() == [0, 0]
 
 
+@pytest.mark.slow
 def test_checkpointed_state_steps_as_the_whole_state(ft):
     """What a checkpoint keeps of the env state (`mmjax.checkpoint.to_saveable`: of the MJX data,
     the integration state and what the step reads of it) restored into a fresh state steps as the
