@@ -269,7 +269,8 @@ class _Pieces(io.RawIOBase):
     ``size`` bytes, each hashed as it is written."""
 
     def __init__(self, folder: Path, size: int):
-        self.folder, self.size, self.done, self.file, self.hash = folder, size, [], None, None
+        self.folder, self.size, self.done = folder, size, []
+        self.file, self.file_name, self.hash, self.written = None, "", None, 0
 
     def writable(self) -> bool:
         return True
@@ -337,10 +338,13 @@ def pack(run_dir: str | Path, dest: str | Path, piece_mib: float = 15.0) -> dict
 
 def unpack(src: str | Path, run_dir: str | Path) -> dict:
     """The run folder of the pack in ``src`` (`pack`) written to ``run_dir``, which must not
-    hold a run; every piece is checked against its SHA-256 first."""
+    hold a run (checked before any piece is read); every piece is checked against its SHA-256
+    before anything is written."""
     src, run = Path(src), Path(run_dir)
     if not (src / MANIFEST).is_file():
         raise PackError(f"{src}: no {MANIFEST} (not a packed run)")
+    if (run / "config.json").exists():
+        raise PackError(f"{run} already holds a run; unpack into a new folder")
     manifest = json.loads((src / MANIFEST).read_text())
     for p in manifest["pieces"]:
         path = src / p["name"]
@@ -352,8 +356,6 @@ def unpack(src: str | Path, run_dir: str | Path) -> dict:
                 h.update(chunk)
         if h.hexdigest() != p["sha256"]:
             raise PackError(f"{path}: its SHA-256 is not the manifest's (a damaged or mixed pack)")
-    if (run / "config.json").exists():
-        raise PackError(f"{run} already holds a run; unpack into a new folder")
     run.mkdir(parents=True, exist_ok=True)
     stream = io.BufferedReader(_Concatenated([src / p["name"] for p in manifest["pieces"]]))
     with tarfile.open(fileobj=stream, mode="r|gz") as tar:
