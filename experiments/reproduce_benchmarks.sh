@@ -28,7 +28,10 @@
 #   ft1e8        the 1e8-step run on flat terrain (issue 21), TIME_MIN minutes a call: continued from
 #                FT_RUN or from the pack kept in FT_PACK, then packed into OUT/ft_1e8_run
 #   baselines    MetaMorph vs MLP vs GNN vs NM at an equal budget of BUDGET env steps
-#   zeroshot     the trained run on the test robots and the six variant kinds
+#   zeroshot     the trained run on the test robots and the six variant kinds, into ZS_OUT; a call
+#                again with the same ZS_OUT goes on where a cut-off one stopped (per action mode).
+#                A ZS_OUT outside OUT (a device machine's /tmp, kept while it is warm) is also
+#                packed, without its variants, into OUT/zero_shot.tgz: few files to bring back
 #   trace        a jax.profiler trace of one warm default iteration, by phase and op category
 #   precision    the template's float32 error against MuJoCo C at JAX's default matmul precision
 #                (TF32 on NVIDIA GPUs) and at highest (the env's default), first 25 robots
@@ -59,7 +62,7 @@
 # `python -m mmjax.train` flags for train and baselines, e.g. "--model.matmul-dtype bfloat16"),
 # BRAX_BUDGET (brax, default 5242880: 64 iterations of the default preset, 16 Brax epochs of 4),
 # FT_RUN (ft1e8: the run folder, default /tmp/ft), FT_PACK (ft1e8: the pack it continues from,
-# default experiments/ft_1e8_run).
+# default experiments/ft_1e8_run), ZS_OUT (zeroshot: its folder, default OUT/zero_shot).
 # Timed pieces take a file lock (MMJAX_BENCH_LOCK) so that concurrent benchmark processes compile
 # together but never time together.
 set -euo pipefail
@@ -78,6 +81,7 @@ TRIALS=${TRIALS:-10}
 TRAIN_FLAGS=${TRAIN_FLAGS:-}
 MAX_ENVS=${MAX_ENVS:-8192}
 ZS_RUN=${ZS_RUN:-$OUT/train_ft}
+ZS_OUT=${ZS_OUT:-$OUT/zero_shot}
 FT_RUN=${FT_RUN:-/tmp/ft}
 FT_PACK=${FT_PACK:-experiments/ft_1e8_run}
 BRAX_BUDGET=${BRAX_BUDGET:-5242880}
@@ -230,8 +234,11 @@ for section in "${sections[@]}"; do
         "$OUT/brax/brax_ppo/seed_0" --labels MetaMorph "mmjax MLP" "Brax PPO (MLP)" --out "$OUT/brax/brax_ppo_ft.png" ;;
     zeroshot)
       run zeroshot $PY experiments/zero_shot.py --runs "$ZS_RUN" --labels MetaMorph --task ft \
-        --out "$OUT/zero_shot" --trials "$TRIALS" --per-robot 1 --with-train \
-        --train-robots "$ROBOTS" --one-compile --max-envs "$MAX_ENVS" ;;
+        --out "$ZS_OUT" --trials "$TRIALS" --per-robot 1 --with-train \
+        --train-robots "$ROBOTS" --one-compile --max-envs "$MAX_ENVS"
+      if [[ "$(realpath -m "$ZS_OUT")" != "$(realpath -m "$OUT")"/* ]]; then
+        tar -C "$ZS_OUT" --exclude=./variants -czf "$OUT/zero_shot.tgz" .
+      fi ;;
     *) echo "unknown section '$section' (see the header of $0)" >&2; exit 2 ;;
   esac
 done

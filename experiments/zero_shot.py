@@ -16,11 +16,17 @@ action (``deterministic``) and sampled actions with dropout on (``stochastic``, 
 original code acts); both modes run the same compiled episodes. Written to OUT: ``zero_shot.csv``
 (one row per checkpoint, set and mode), ``per_robot/LABEL_SET_MODE.csv``, and ``zero_shot.png``:
 one group of bars per set, one bar per checkpoint (and mode, where there are two), CI error bars.
+
+The tables are written again after every mode, so a run cut off (a device call's time limit)
+keeps what it finished; run the same command with the same OUT again and it reuses the rows of
+OUT/zero_shot.json that have the same checkpoint, task, trials, seed, episode length and
+``--limit``, evaluating only the rest (delete that file to evaluate everything again).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -98,12 +104,28 @@ def main(argv=None) -> int:
     labels = args.labels or [pol.name for pol in policies]
     if len(labels) != len(policies):
         p.error("give one --labels entry per --runs entry")
+    # what a row depends on beyond its checkpoint, set and mode: rows of other settings are evaluated again
+    row_key = lambda r: (r["label"], r["set"], r["mode"], r["policy"], r["task"], r["trials"],  # noqa: E731
+                         r.get("seed"), r.get("episode_length"), r.get("limit"))
+    earlier = {row_key(r): r for r in (json.loads((out / "zero_shot.json").read_text())
+                                       if (out / "zero_shot.json").is_file() else [])}
     rows = []
     (out / "per_robot").mkdir(exist_ok=True)
+
+    def write_tables(keep_earlier=True):
+        """This run's rows; until it ends also the earlier run's rows it has not reached yet, so
+        that a run cut off again loses none of them."""
+        mine = {(r["label"], r["set"], r["mode"]) for r in rows}
+        kept = [r for r in earlier.values() if keep_earlier and r.keys() == rows[0].keys()
+                and (r["label"], r["set"], r["mode"]) not in mine]
+        write_records(out / "zero_shot.csv", rows + kept)
+        write_json(out / "zero_shot.json", rows + kept)
+
     def record(label, name, mode, res):
         s = res.summary(seed=args.seed)
         rows.append({"label": label, "set": name, "mode": mode, "policy": s["policy"], "task": s["task"],
-                     "robots": s["robots"], "trials": s["trials"], "return_mean": s["return_mean"],
+                     "robots": s["robots"], "trials": s["trials"], "seed": args.seed, "episode_length": s["episode_length"],
+                     "limit": args.limit, "return_mean": s["return_mean"],
                      "return_ci_low": s["return_ci_low"], "return_ci_high": s["return_ci_high"],
                      "length_mean": s["length_mean"], "eval_s": s["eval_s"], "compile_s": s["compile_s"]})
         write_records(out / "per_robot" / f"{label}_{name}_{mode}.csv", res.per_robot())
@@ -111,35 +133,58 @@ def main(argv=None) -> int:
               f"{s['return_ci_high']:.2f}] over {s['robots']} robots x {s['trials']} "
               f"({s['eval_s']:.1f} s + {s['compile_s']:.1f} s compile)", flush=True)
 
-    def run_modes(evaluator, pol, label, names_and_sizes):
-        for mode in modes:
+    def done_before(pol, label, names, mode):
+        """The rows of an earlier run of this command for these sets in this mode, if it wrote all of them."""
+        settings = (pol.name, args.task or pol.config.train.task, args.trials, args.seed,
+                    args.episode_length or pol.config.env.episode_length, args.limit)
+        found = [earlier.get((label, name, mode, *settings)) for name in names]
+        return found if all(found) else None
+
+    def todo(pol, label, names):
+        reused = {mode: done_before(pol, label, names, mode) for mode in modes}
+        for mode, found in reused.items():
+            if found:
+                rows.extend(found)
+                print(f"{label:>16} {mode:>13}: reused {len(found)} set(s) from {out / 'zero_shot.json'}", flush=True)
+        return [mode for mode, found in reused.items() if not found]
+
+    def run_modes(evaluator, pol, label, names_and_sizes, left):
+        for mode in left:
             res = evaluator(args.trials, args.seed, policy=pol, deterministic=mode == "deterministic")
             for (name, _), part in zip(names_and_sizes, split_result(res, [n for _, n in names_and_sizes])):
                 record(label, name, mode, part)
+            write_tables()  # after every mode: a run cut off keeps what it finished
 
     if args.one_compile:
         for pol, label in zip(policies, labels):
-            env, sizes = sets_env(pol, sets, args.task, trials=args.trials, episode_length=args.episode_length,
-                                  limit=args.limit, max_envs=args.max_envs)
-            run_modes(Evaluator(pol, env, device_lock=timing_lock), pol, label, list(zip(sets, sizes)))
+            left = todo(pol, label, list(sets))
+            if left:
+                env, sizes = sets_env(pol, sets, args.task, trials=args.trials, episode_length=args.episode_length,
+                                      limit=args.limit, max_envs=args.max_envs)
+                run_modes(Evaluator(pol, env, device_lock=timing_lock), pol, label, list(zip(sets, sizes)), left)
     else:
         for name, folder in sets.items():
             evaluators: dict = {}  # checkpoints of one architecture and env settings share one compile
             for pol, label in zip(policies, labels):
+                left = todo(pol, label, [name])
+                if not left:
+                    continue
                 key = (pol.config.env, pol.spec, pol.config.ppo.obs_clip, pol.config.ppo.norm_eps)
                 if key not in evaluators:
                     robots = load_robots_for(pol, folder, args.limit)
                     env = make_eval_env(pol, robots, args.task, min(len(robots) * args.trials, args.max_envs),
                                         args.episode_length)
                     evaluators[key] = Evaluator(pol, env, device_lock=timing_lock)
-                run_modes(evaluators[key], pol, label, [(name, evaluators[key].env.num_robots)])
-    write_records(out / "zero_shot.csv", rows)
+                run_modes(evaluators[key], pol, label, [(name, evaluators[key].env.num_robots)], left)
+    order = {(label, name, mode): i for i, (label, name, mode) in
+             enumerate((lb, n, m) for lb in labels for n in sets for m in modes)}
+    rows.sort(key=lambda r: order[(r["label"], r["set"], r["mode"])])
+    write_tables(keep_earlier=False)
     task = args.task or "each run's task"
     bars = labels if len(modes) == 1 else [f"{label} ({mode})" for label in labels for mode in modes]
     plotted = rows if len(modes) == 1 else [dict(r, label=f"{r['label']} ({r['mode']})") for r in rows]
     fig = plot_zero_shot(plotted, bars, list(sets), out / "zero_shot.png",
                          f"zero-shot, {task}, {args.trials} trials per robot")
-    write_json(out / "zero_shot.json", rows)
     print(f"wrote {out / 'zero_shot.csv'} and {fig}")
     return 0
 

@@ -247,16 +247,27 @@ def test_stochastic_evaluation_samples_actions(evaluators):
 
 
 @pytest.mark.slow
-def test_zero_shot_script_reports_both_modes(source_run, evaluators, tmp_path):
+def test_zero_shot_script_reports_both_modes(source_run, evaluators, tmp_path, capsys):
     """experiments/zero_shot.py on a folder given as a set: one row per set and mode, the
     deterministic one the figures of an evaluator of the same env (same seed, trials), the
-    stochastic one other figures; per-robot files and the bar plot written."""
+    stochastic one other figures; per-robot files and the bar plot written. Run again on the same
+    OUT, it reuses the rows of the same settings (a run cut off goes on) and evaluates the rest,
+    and a row of another seed is evaluated again."""
     out = tmp_path / "zs"
     args = ["--runs", str(source_run), "--labels", "toy", "--task", "ft", "--no-defaults", "--sets",
             f"hand={HAND_ROBOTS}", "--trials", "2", "--episode-length", "6", "--max-envs", "4", "--one-compile",
             "--out", str(out)]
-    assert load_script("zero_shot").main(args) == 0
+    script = load_script("zero_shot")
+    assert script.main(args + ["--modes", "deterministic"]) == 0
+    (first,) = json.loads((out / "zero_shot.json").read_text())
+    capsys.readouterr()
+    assert script.main(args) == 0
+    assert "deterministic: reused 1 set(s)" in capsys.readouterr().out
     rows = {r["mode"]: r for r in json.loads((out / "zero_shot.json").read_text())}
+    assert rows["deterministic"] == first  # the same row, its timing included: not evaluated again
+    assert script.main(args + ["--modes", "deterministic", "--seed", "1"]) == 0
+    (other,) = json.loads((out / "zero_shot.json").read_text())
+    assert other["seed"] == 1 and other["return_mean"] != first["return_mean"]
     assert set(rows) == {"deterministic", "stochastic"} and all(r["set"] == "hand" for r in rows.values())
     same = evaluators["noisy"][2](trials=2, seed=0).summary(seed=0)
     assert rows["deterministic"]["return_mean"] == pytest.approx(same["return_mean"], rel=1e-6)
