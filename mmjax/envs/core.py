@@ -139,7 +139,8 @@ class Env:
         self._obs_pad = jnp.asarray(~maps.token_mask)
         self._act_pad = jnp.asarray(~maps.joint_mask.reshape(maps.joint_mask.shape[0], -1))
         self._qmask, self._vmask = jnp.asarray(maps.qpos_mask), jnp.asarray(maps.qvel_mask)
-        self._h0 = jnp.asarray([r.torso_height - 0.2 for r in template.robots], jnp.float32)
+        # (K,) each robot's height the fall test scales: its initial torso height less 0.2 m
+        self.fall_reference = jnp.asarray([r.torso_height - 0.2 for r in template.robots], jnp.float32)
         self.stacked = physics.prepare(template, iterations=config.solver_iterations, ls_iterations=config.ls_iterations,
                                        per_env_terrain=self.spec is not None, backend=config.physics_backend)
         self._dt = template.mj_model.opt.timestep * config.frame_skip
@@ -161,6 +162,12 @@ class Env:
         """``data`` at the start of new episodes of these robots (`mmjax.physics.reset`)."""
         return physics.reset(self.stacked, self._qmask, self._vmask, data, robot_idx, key, self.config.reset_noise,
                              self.config.renormalize_reset_quat, self.physics_terrain(terrain))
+
+    def torso_height(self, data, terrain):
+        """(N,) each env's torso height above the ground under it, to the millimetre: an episode
+        ends as fallen at or below ``fall_ratio * fall_reference`` of its robot."""
+        ground, _ = jax.vmap(self._ground_and_hfield)(data, terrain)
+        return jnp.round(data.xpos[:, TORSO, 2] - ground, 3)
 
     def _ground_and_hfield(self, d, terrain):
         """(ground height under the torso, 1410 heightmap) for one env."""
@@ -241,10 +248,8 @@ class Env:
         data = physics.select(bad, state.data, stepped)
 
         final_obs = self.observe(data, k, state.terrain)
-        ground, _ = jax.vmap(self._ground_and_hfield)(data, state.terrain)
         before, after = state.data.xpos[:, TORSO], data.xpos[:, TORSO]
-        torso_height = jnp.round(after[:, 2] - ground, 3)
-        fell = torso_height <= self.fall_ratio * self._h0[k]
+        fell = self.torso_height(data, state.terrain) <= self.fall_ratio * self.fall_reference[k]
         edge = jnp.zeros_like(fell)
         success = jnp.zeros_like(fell)
         if self.task == "escape":
