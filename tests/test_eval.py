@@ -251,8 +251,8 @@ def test_zero_shot_script_reports_both_modes(source_run, evaluators, tmp_path, c
     """experiments/zero_shot.py on a folder given as a set: one row per set and mode, the
     deterministic one the figures of an evaluator of the same env (same seed, trials), the
     stochastic one other figures; per-robot files and the bar plot written. Run again on the same
-    OUT, it reuses the rows of the same settings (a run cut off goes on) and evaluates the rest,
-    and a row of another seed is evaluated again."""
+    OUT, it reuses the rows of the same settings (a run cut off goes on) and evaluates the rest:
+    a stored row of another seed is not reused."""
     out = tmp_path / "zs"
     args = ["--runs", str(source_run), "--labels", "toy", "--task", "ft", "--no-defaults", "--sets",
             f"hand={HAND_ROBOTS}", "--trials", "2", "--episode-length", "6", "--max-envs", "4", "--one-compile",
@@ -260,14 +260,15 @@ def test_zero_shot_script_reports_both_modes(source_run, evaluators, tmp_path, c
     script = load_script("zero_shot")
     assert script.main(args + ["--modes", "deterministic"]) == 0
     (first,) = json.loads((out / "zero_shot.json").read_text())
+    other_seed = dict(first, mode="stochastic", seed=1, return_mean=-1e9)
+    (out / "zero_shot.json").write_text(json.dumps([first, other_seed]))
     capsys.readouterr()
     assert script.main(args) == 0
-    assert "deterministic: reused 1 set(s)" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "deterministic: reused 1 set(s)" in printed and "stochastic: reused" not in printed
     rows = {r["mode"]: r for r in json.loads((out / "zero_shot.json").read_text())}
     assert rows["deterministic"] == first  # the same row, its timing included: not evaluated again
-    assert script.main(args + ["--modes", "deterministic", "--seed", "1"]) == 0
-    (other,) = json.loads((out / "zero_shot.json").read_text())
-    assert other["seed"] == 1 and other["return_mean"] != first["return_mean"]
+    assert rows["stochastic"]["seed"] == 0 and rows["stochastic"]["return_mean"] != -1e9
     assert set(rows) == {"deterministic", "stochastic"} and all(r["set"] == "hand" for r in rows.values())
     same = evaluators["noisy"][2](trials=2, seed=0).summary(seed=0)
     assert rows["deterministic"]["return_mean"] == pytest.approx(same["return_mean"], rel=1e-6)
