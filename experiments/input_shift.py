@@ -2,7 +2,7 @@
 statistics, per set and per robot:
 
     python experiments/input_shift.py --run RUN --sets train=DIR test=DIR [--settle-steps 60] \
-        [--returns test=zero_shot/per_robot/LABEL_test_deterministic.csv] [--limit N]
+        [--returns test=zero_shot/per_robot/LABEL_test_deterministic.csv] [--task T] [--limit N]
 
 * the reset observation's tokens normalised as the policy sees them, ``(x - mean) / sqrt(var +
   eps)`` per token slot: how many feature values lie 5 or more running standard deviations off
@@ -66,6 +66,7 @@ def main(argv=None) -> int:
     p.add_argument("--sets", nargs="+", required=True, help="robot folders as NAME=DIR")
     p.add_argument("--settle-steps", type=int, default=0, help="zero-action env steps (0: skip)")
     p.add_argument("--returns", nargs="*", default=[], help="zero_shot.py per-robot files as NAME=CSV")
+    p.add_argument("--task", default=None, help="default: the run's own task")
     p.add_argument("--limit", type=int, default=None, help="only the first N robots of every set")
     p.add_argument("--per-robot", action="store_true", help="a line per robot too")
     args = p.parse_args(argv)
@@ -84,7 +85,7 @@ def main(argv=None) -> int:
     print(f"{policy.name}: token features normalised by its running statistics (clip {clip:g})")
     for name, folder in sets.items():
         robots = load_robots_for(policy, folder, args.limit)
-        env = make_eval_env(policy, robots, "ft", len(robots))
+        env = make_eval_env(policy, robots, args.task, len(robots))
         z, valid, state = normalised_tokens(policy, env)
         values = z[valid]  # (tokens, 52)
         far, clipped = values >= 5, values >= clip
