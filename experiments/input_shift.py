@@ -32,6 +32,7 @@ sys.path.insert(0, str(REPO))
 from mmjax.envs.observations import TOKEN_SLICES  # noqa: E402
 from mmjax.eval import load_robots_for, make_eval_env  # noqa: E402
 from mmjax.policy import load_policy  # noqa: E402
+from mmjax.ppo import normalize  # noqa: E402
 
 FEATURE_OF = {i: name for name, sl in TOKEN_SLICES.items() for i in range(sl.start, sl.stop)}
 
@@ -40,9 +41,8 @@ def normalised_tokens(policy, env):
     """(|z| of every token feature (K, L, 52), valid-token mask (K, L)) at a reset, env k on robot k."""
     k = env.num_robots
     state = env.reset(jax.random.key(0), jnp.full((k,), 1.0 / k), robot_idx=np.arange(k))
-    stats, eps = policy.obs_stats, policy.config.ppo.norm_eps
-    z = (np.asarray(state.obs.tokens) - np.asarray(stats.mean)) / np.sqrt(np.asarray(stats.var) + eps)
-    return np.abs(z), ~np.asarray(state.obs.obs_padding_mask), state
+    z = normalize(policy.obs_stats, state.obs.tokens, np.inf, policy.config.ppo.norm_eps)  # as the policy, unclipped
+    return np.abs(np.asarray(z)), ~np.asarray(state.obs.obs_padding_mask), state
 
 
 def settle_ratios(env, state, steps: int):
@@ -70,6 +70,7 @@ def main(argv=None) -> int:
     p.add_argument("--limit", type=int, default=None, help="only the first N robots of every set")
     p.add_argument("--per-robot", action="store_true", help="a line per robot too")
     args = p.parse_args(argv)
+
     def named(items):
         out = {}
         for item in items:
@@ -87,13 +88,13 @@ def main(argv=None) -> int:
         robots = load_robots_for(policy, folder, args.limit)
         env = make_eval_env(policy, robots, args.task, len(robots))
         z, valid, state = normalised_tokens(policy, env)
-        values = z[valid]  # (tokens, 52)
-        far, clipped = values >= 5, values >= clip
-        worst = sorted({FEATURE_OF[i] for i in np.nonzero(clipped.any(0))[0]})
+        far, clipped = (z >= 5) & valid[..., None], (z >= clip) & valid[..., None]  # (K, L, 52)
+        far_k, clipped_k = far.sum((1, 2)), clipped.sum((1, 2))  # per robot
+        worst = sorted({FEATURE_OF[i] for i in np.nonzero(clipped.any((0, 1)))[0]})
         settled, fell = settle_ratios(env, state, args.settle_steps) if args.settle_steps else (None, None)
         line = (f"{name}: {len(robots)} robots, {int(valid.sum())} limb tokens; values >= 5 sd {int(far.sum())}, at the "
-                f"clip {int(clipped.sum())} ({np.mean(clipped.any(1)):.1%} of tokens, robots with any: "
-                f"{int(np.sum([np.any(z[k][valid[k]] >= clip) for k in range(len(robots))]))})")
+                f"clip {int(clipped.sum())} ({clipped.any(-1).sum() / valid.sum():.1%} of tokens, robots with any: "
+                f"{int((clipped_k > 0).sum())})")
         if settled is not None:
             line += (f"; with zero actions {int(fell.sum())} fell within {args.settle_steps} steps, the others' torso "
                      f"height / fall reference then: mean {np.nanmean(settled):.2f}, min {np.nanmin(settled):.2f} "
@@ -104,8 +105,7 @@ def main(argv=None) -> int:
         per = {r["robot"]: r for r in csv.DictReader(open(returns[name]))} if name in returns else {}
         if args.per_robot or per:
             for k, robot in enumerate(robots):
-                zk = z[k][valid[k]]
-                text = f"   {robot.name:>28}: >= 5 sd {int((zk >= 5).sum()):3d}, at the clip {int((zk >= clip).sum()):3d}"
+                text = f"   {robot.name:>28}: >= 5 sd {int(far_k[k]):3d}, at the clip {int(clipped_k[k]):3d}"
                 if settled is not None:
                     text += ", fell with zero actions" if fell[k] else f", settled {settled[k]:.2f}"
                 if robot.name in per:

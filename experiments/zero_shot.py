@@ -43,6 +43,12 @@ from unimals.variants import main as variants_main  # noqa: E402
 
 KINDS = ("armature", "density", "damping", "gear", "limb_shape", "joint_angle")
 MODES = ("deterministic", "stochastic")
+# What a row of the tables depends on: a rerun reuses an earlier row only where all of them agree.
+ROW_KEY = ("label", "set", "mode", "policy", "task", "trials", "seed", "episode_length", "limit")
+
+
+def row_key(row: dict) -> tuple:
+    return tuple(row.get(k) for k in ROW_KEY)
 
 
 def make_variants(train_dir: Path, out: Path, kind: str, per_robot: int, seed: int) -> Path:
@@ -104,9 +110,6 @@ def main(argv=None) -> int:
     labels = args.labels or [pol.name for pol in policies]
     if len(labels) != len(policies):
         p.error("give one --labels entry per --runs entry")
-    # what a row depends on beyond its checkpoint, set and mode: rows of other settings are evaluated again
-    row_key = lambda r: (r["label"], r["set"], r["mode"], r["policy"], r["task"], r["trials"],  # noqa: E731
-                         r.get("seed"), r.get("episode_length"), r.get("limit"))
     earlier = {row_key(r): r for r in (json.loads((out / "zero_shot.json").read_text())
                                        if (out / "zero_shot.json").is_file() else [])}
     rows = []
@@ -135,9 +138,10 @@ def main(argv=None) -> int:
 
     def done_before(pol, label, names, mode):
         """The rows of an earlier run of this command for these sets in this mode, if it wrote all of them."""
-        settings = (pol.name, args.task or pol.config.train.task, args.trials, args.seed,
-                    args.episode_length or pol.config.env.episode_length, args.limit)
-        found = [earlier.get((label, name, mode, *settings)) for name in names]
+        settings = {"label": label, "mode": mode, "policy": pol.name, "task": args.task or pol.config.train.task,
+                    "trials": args.trials, "seed": args.seed,
+                    "episode_length": args.episode_length or pol.config.env.episode_length, "limit": args.limit}
+        found = [earlier.get(row_key(dict(settings, set=name))) for name in names]
         return found if all(found) else None
 
     def todo(pol, label, names):

@@ -350,11 +350,9 @@ def unpack(src: str | Path, run_dir: str | Path) -> dict:
         path = src / p["name"]
         if not path.is_file() or path.stat().st_size != p["bytes"]:
             raise PackError(f"{path}: missing or of the wrong size (want {p['bytes']} bytes)")
-        h = hashlib.sha256()
         with open(path, "rb") as f:
-            for chunk in iter(lambda: f.read(2**20), b""):
-                h.update(chunk)
-        if h.hexdigest() != p["sha256"]:
+            digest = hashlib.file_digest(f, "sha256").hexdigest()
+        if digest != p["sha256"]:
             raise PackError(f"{path}: its SHA-256 is not the manifest's (a damaged or mixed pack)")
     run.mkdir(parents=True, exist_ok=True)
     stream = io.BufferedReader(_Concatenated([src / p["name"] for p in manifest["pieces"]]))
