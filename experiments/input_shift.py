@@ -30,7 +30,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 from mmjax.envs.observations import TOKEN_SLICES  # noqa: E402
-from mmjax.eval import load_robots_for, make_eval_env  # noqa: E402
+from mmjax.eval import load_robots_for, make_eval_env, named_path  # noqa: E402
 from mmjax.policy import load_policy  # noqa: E402
 from mmjax.ppo import normalize  # noqa: E402
 
@@ -63,24 +63,15 @@ def settle_ratios(env, state, steps: int):
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--run", required=True, help="run folder or checkpoint RUN/checkpoints/STEP")
-    p.add_argument("--sets", nargs="+", required=True, help="robot folders as NAME=DIR")
+    p.add_argument("--sets", nargs="+", required=True, type=named_path, help="robot folders as NAME=DIR")
     p.add_argument("--settle-steps", type=int, default=0, help="zero-action env steps (0: skip)")
-    p.add_argument("--returns", nargs="*", default=[], help="zero_shot.py per-robot files as NAME=CSV")
+    p.add_argument("--returns", nargs="*", default=[], type=named_path, help="zero_shot.py per-robot files as NAME=CSV")
     p.add_argument("--task", default=None, help="default: the run's own task")
     p.add_argument("--limit", type=int, default=None, help="only the first N robots of every set")
     p.add_argument("--per-robot", action="store_true", help="a line per robot too")
     args = p.parse_args(argv)
 
-    def named(items):
-        out = {}
-        for item in items:
-            name, _, path = item.partition("=")
-            if not path:
-                p.error(f"{item!r}: give NAME=PATH")
-            out[name] = Path(path)
-        return out
-
-    sets, returns = named(args.sets), named(args.returns)
+    sets, returns = dict(args.sets), dict(args.returns)
     policy = load_policy(args.run)
     clip = policy.config.ppo.obs_clip
     print(f"{policy.name}: token features normalised by its running statistics (clip {clip:g})")
@@ -102,7 +93,7 @@ def main(argv=None) -> int:
         print(line)
         if worst:
             print(f"   features at the clip: {', '.join(worst)}")
-        per = {r["robot"]: r for r in csv.DictReader(open(returns[name]))} if name in returns else {}
+        per = {r["robot"]: r for r in csv.DictReader(returns[name].read_text().splitlines())} if name in returns else {}
         if args.per_robot or per:
             for k, robot in enumerate(robots):
                 text = f"   {robot.name:>28}: >= 5 sd {int(far_k[k]):3d}, at the clip {int(clipped_k[k]):3d}"

@@ -36,7 +36,7 @@ sys.path.insert(0, str(REPO / "experiments"))
 from bench_env import timing_lock  # noqa: E402  (MMJAX_BENCH_LOCK: runs never overlap a benchmark's timing)
 
 from mmjax.analysis import plot_zero_shot  # noqa: E402
-from mmjax.eval import Evaluator, load_robots_for, make_eval_env, sets_env, split_result  # noqa: E402
+from mmjax.eval import Evaluator, load_robots_for, make_eval_env, named_path, sets_env, split_result  # noqa: E402
 from mmjax.files import write_json, write_records  # noqa: E402
 from mmjax.policy import load_policy  # noqa: E402
 from unimals.variants import main as variants_main  # noqa: E402
@@ -77,7 +77,7 @@ def main(argv=None) -> int:
     p.add_argument("--kinds", nargs="*", default=list(KINDS), choices=KINDS)
     p.add_argument("--per-robot", type=int, default=4, help="variants per train robot and kind")
     p.add_argument("--variants-dir", default=None, help="default OUT/variants")
-    p.add_argument("--sets", nargs="*", default=[], help="more robot folders as NAME=DIR")
+    p.add_argument("--sets", nargs="*", default=[], type=named_path, help="more robot folders as NAME=DIR")
     p.add_argument("--no-defaults", action="store_true", help="only the --sets folders")
     p.add_argument("--with-train", action="store_true", help="also the training robots")
     p.add_argument("--one-compile", action="store_true",
@@ -98,11 +98,7 @@ def main(argv=None) -> int:
         vdir = Path(args.variants_dir) if args.variants_dir else out / "variants"
         for kind in args.kinds:
             sets[kind] = make_variants(Path(args.train_robots), vdir / kind, kind, args.per_robot, args.seed)
-    for item in args.sets:
-        name, _, folder = item.partition("=")
-        if not folder:
-            p.error(f"--sets {item!r}: give NAME=DIR")
-        sets[name] = Path(folder)
+    sets.update(args.sets)
     if not sets:
         p.error("no robot sets")
 

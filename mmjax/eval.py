@@ -115,6 +115,14 @@ class EvalResult:
 # --------------------------------------------------------------------------------------------
 
 
+def named_path(text: str) -> tuple[str, Path]:
+    """An argparse ``type`` for ``NAME=PATH`` (a robot set, a results file): (NAME, PATH)."""
+    name, _, path = text.partition("=")
+    if not path:
+        raise argparse.ArgumentTypeError(f"{text!r}: give NAME=PATH")
+    return name, Path(path)
+
+
 def load_robots_for(policy, robots_dir: str | Path, limit: int | None = None) -> list:
     """The robots of a folder, refusing (EvalError) any with more limbs than the model has tokens."""
     max_limbs = policy.config.model.max_limbs
