@@ -23,10 +23,14 @@ sweep can simply be started again after an interruption; ``--time-limit-min`` bo
 of it, resumed runs included.
 
 Outputs in OUT: ``baselines.png`` (the figure), ``final_returns.md`` (one row per variant:
-mean +- std over seeds of the final return, the seeds' values, parameters) and
-``final_returns.csv`` (one row per run). The curve is each run's ``mean_return`` column (mean
-over robots of each robot's last 10 episode returns, the paper's metric); a run's final return
-is the mean of that column over its last ``--final-fraction`` of iterations (at least one).
+mean +- std over seeds of the final return, the seeds' values, their last periodic evaluation,
+parameters) and ``final_returns.csv`` (one row per run). The curve is each run's
+``reference_mean_return`` column, the reference's training figure (per robot the mean of its
+last 10 episode returns, averaged over all robots; undefined until every robot has finished an
+episode), ``mean_return`` for runs written before that column existed; a run's final return is
+the mean of that column over its last ``--final-fraction`` of iterations (at least one). The
+figure lags the policy by the iterations an episode spans, the same for every variant of one
+shape; the periodic evaluation (``eval_return``, one fresh episode per robot) does not.
 """
 
 from __future__ import annotations
@@ -51,7 +55,7 @@ if str(REPO) not in sys.path:  # runnable as a script from anywhere
 from mmjax.config import VARIANTS, load_json  # noqa: E402
 from mmjax.model import parameter_counts  # noqa: E402
 from mmjax.policy import model_spec  # noqa: E402
-from mmjax.metrics import read_csv  # noqa: E402
+from mmjax.metrics import read_csv, reference_column  # noqa: E402
 
 
 # With a sweep time limit, a run is not started with fewer minutes left: it would spend them compiling.
@@ -160,13 +164,19 @@ def run_sweep(variants: list[str], seeds: list[int], out: Path, common: list[str
 # --------------------------------------------------------------------------------------------
 
 
-def final_return(rows: list[dict], fraction: float) -> float:
-    """Mean of `mean_return` over the last `fraction` of the rows (at least one), NaNs skipped."""
+def final_return(rows: list[dict], fraction: float, column: str = "reference_mean_return") -> float:
+    """Mean of `column` over the last `fraction` of the rows (at least one), NaNs skipped."""
     if not rows:
         return math.nan
     tail = rows[-max(1, int(round(fraction * len(rows)))):]
-    values = np.array([r.get("mean_return", math.nan) for r in tail], float)
+    values = np.array([r.get(column, math.nan) for r in tail], float)
     return float(np.nanmean(values)) if np.isfinite(values).any() else math.nan
+
+
+def last_evaluation(rows: list[dict]) -> tuple[float, int | None]:
+    """The run's latest periodic evaluation (``eval_return``) and its env steps; (NaN, None) if none."""
+    evals = [r for r in rows if math.isfinite(r.get("eval_return", math.nan))]
+    return (float(evals[-1]["eval_return"]), int(evals[-1]["env_steps"])) if evals else (math.nan, None)
 
 
 def parameter_count(path: Path) -> int | None:
@@ -177,7 +187,8 @@ def parameter_count(path: Path) -> int | None:
 
 
 def collect(out: Path, variants: list[str] | None = None, fraction: float = 0.1) -> dict:
-    """{variant: {"seeds": [...], "steps": (n,), "curves": (S, n), "final": [...], "params": int}}
+    """{variant: {"seeds": [...], "steps": (n,), "curves": (S, n), "final": [...], "evals": [(return,
+    env steps), ...], "env_steps": [...], "params": int}}
     from the runs under OUT (all variants found there, or the given ones in that order). Curves
     of a variant are cut to its shortest run."""
     found = sorted(p.name for p in out.iterdir() if p.is_dir() and any(p.glob("seed_*/metrics.csv")))
@@ -185,14 +196,16 @@ def collect(out: Path, variants: list[str] | None = None, fraction: float = 0.1)
     result = {}
     for variant in order:
         runs = sorted((out / variant).glob("seed_*/metrics.csv"), key=lambda p: int(p.parent.name[5:]))
-        seeds, curves, finals, steps, ends = [], [], [], None, []
+        seeds, curves, finals, evals, steps, ends = [], [], [], [], None, []
         for csv_path in runs:
-            _, rows = read_csv(csv_path)
+            header, rows = read_csv(csv_path)
             if not rows:
                 continue
+            column = reference_column(header)
             seeds.append(int(csv_path.parent.name[5:]))
-            curves.append(np.array([r.get("mean_return", math.nan) for r in rows], float))
-            finals.append(final_return(rows, fraction))
+            curves.append(np.array([r.get(column, math.nan) for r in rows], float))
+            finals.append(final_return(rows, fraction, column))
+            evals.append(last_evaluation(rows))
             run_steps = np.array([r["env_steps"] for r in rows], float)
             ends.append(int(run_steps[-1]))
             steps = run_steps if steps is None or len(run_steps) < len(steps) else steps
@@ -204,6 +217,7 @@ def collect(out: Path, variants: list[str] | None = None, fraction: float = 0.1)
             "steps": steps[:n],
             "curves": np.stack([c[:n] for c in curves]),
             "final": finals,
+            "evals": evals,
             "env_steps": ends,
             "params": parameter_count(runs[0].parent),
         }
@@ -220,23 +234,25 @@ def _mean_std(values) -> tuple[float, float]:
 
 def write_tables(results: dict, out: Path) -> tuple[Path, Path]:
     md, csv_path = out / "final_returns.md", out / "final_returns.csv"
-    lines = ["| variant | flags | final return (mean ± std) | seeds | per seed | env steps per seed | parameters |",
-             "| --- | --- | --- | --- | --- | --- | --- |"]
+    lines = ["| variant | flags | final return (mean ± std) | seeds | per seed | last eval_return per seed (at env steps) "
+             "| env steps per seed | parameters |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for variant, r in results.items():
         mean, std = _mean_std(r["final"])
         flags = " ".join(VARIANTS.get(variant, ())) or "(default)"
         per_seed = ", ".join(f"{x:.2f}" for x in r["final"])
+        evals = ", ".join(f"{v:.2f} ({n:,})" if n is not None else "-" for v, n in r["evals"])
         params = f"{r['params']:,}" if r["params"] is not None else "?"
         steps = ", ".join(f"{n:,}" for n in r["env_steps"])
         lines.append(f"| {variant} | `{flags}` | {mean:.2f} ± {std:.2f} | {len(r['seeds'])} | {per_seed} "
-                     f"| {steps} | {params} |")
+                     f"| {evals} | {steps} | {params} |")
     md.write_text("\n".join(lines) + "\n")
     with open(csv_path, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["variant", "seed", "final_return", "env_steps", "parameters"])
+        w.writerow(["variant", "seed", "final_return", "eval_return", "eval_env_steps", "env_steps", "parameters"])
         for variant, r in results.items():
-            for seed, value, n in zip(r["seeds"], r["final"], r["env_steps"]):
-                w.writerow([variant, seed, value, n, r["params"]])
+            for seed, value, (ev, ev_steps), n in zip(r["seeds"], r["final"], r["evals"], r["env_steps"]):
+                w.writerow([variant, seed, value, ev, "" if ev_steps is None else ev_steps, n, r["params"]])
     return md, csv_path
 
 
@@ -249,14 +265,14 @@ def plot(results: dict, out: Path, title: str = "") -> Path:
     path = out / "baselines.png"
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for variant, r in results.items():
-        with warnings.catch_warnings():  # iterations before any finished episode are NaN
+        with warnings.catch_warnings():  # NaN until every robot has finished an episode
             warnings.simplefilter("ignore", RuntimeWarning)
             mean = np.nanmean(r["curves"], axis=0)
             std = np.nanstd(r["curves"], axis=0)
         line, = ax.plot(r["steps"], mean, label=f"{variant} ({len(r['seeds'])} seeds)")
         ax.fill_between(r["steps"], mean - std, mean + std, color=line.get_color(), alpha=0.2, linewidth=0)
     ax.set_xlabel("env steps")
-    ax.set_ylabel("mean return over robots (last 10 episodes each)")
+    ax.set_ylabel("reference_mean_return (all robots, last 10 episodes each)")
     ax.set_title(title or out.name)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)

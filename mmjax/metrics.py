@@ -249,6 +249,12 @@ def plot_curve(out_dir: str | Path, path: str | Path | None = None) -> Path:
 COMPARABLE = ("reference_mean_return", "eval_return")
 
 
+def reference_column(header: Sequence[str]) -> str:
+    """The column of a metrics.csv holding the reference's training figure:
+    ``reference_mean_return``, or ``mean_return`` in runs written before that column existed."""
+    return "reference_mean_return" if "reference_mean_return" in header else "mean_return"
+
+
 def _read_runs(runs: Sequence[str | Path], labels: Sequence[str] | None) -> tuple[list[str], list]:
     """The runs' labels (default: their folder names) and their (header, rows) of metrics.csv."""
     labels = list(labels) if labels else [Path(r).name for r in runs]
@@ -273,7 +279,7 @@ def plot_comparison(runs: Sequence[str | Path], path: str | Path, labels: Sequen
     for i, (label, (header, rows)) in enumerate(zip(labels, tables)):
         col = lambda name: np.array([r.get(name, np.nan) for r in rows], float)  # noqa: E731
         for name in metrics:
-            source = name if name in header or name != "reference_mean_return" else "mean_return"
+            source = reference_column(header) if name == "reference_mean_return" else name
             y = col(source)
             keep = np.isfinite(y)
             if not keep.any():

@@ -398,28 +398,40 @@ def test_sweep_trains_variants_over_seeds_and_reports(tmp_path):
 
 def test_sweep_final_return_and_bands():
     sweep = load_script("sweep_baselines")
-    rows = [{"mean_return": v, "env_steps": 10.0 * i} for i, v in enumerate([np.nan, 1.0, 2.0, 3.0, 5.0])]
+    rows = [{"reference_mean_return": v, "mean_return": 9.0, "env_steps": 10.0 * i}
+            for i, v in enumerate([np.nan, 1.0, 2.0, 3.0, 5.0])]
     assert sweep.final_return(rows, 0.1) == 5.0
     assert sweep.final_return(rows, 0.4) == 4.0
     assert np.isnan(sweep.final_return(rows[:1], 0.5))
+    assert sweep.final_return(rows, 0.4, "mean_return") == 9.0
+    value, at = sweep.last_evaluation(rows)
+    assert np.isnan(value) and at is None
+    rows[1]["eval_return"], rows[3]["eval_return"], rows[4]["eval_return"] = 7.0, 8.0, np.nan
+    assert sweep.last_evaluation(rows) == (8.0, 30)
     mean, std = sweep._mean_std([1.0, 3.0, np.nan])
     assert (mean, std) == (2.0, pytest.approx(np.sqrt(2.0)))
 
 
 def test_sweep_report_says_when_runs_end_at_different_env_steps(tmp_path):
     """Runs cut by a time limit end at different env steps: the table gives each run's, and the
-    report says the final returns are not comparable yet."""
+    report says the final returns are not comparable yet. A run with the reference's figure is
+    scored by it (not by ``mean_return``) with its last evaluation beside it; a run written
+    before that column existed falls back to ``mean_return``."""
     sweep = load_script("sweep_baselines")
-    for variant, n in (("mlp", 4), ("gnn", 2)):
-        run = tmp_path / variant / "seed_0"
-        run.mkdir(parents=True)
-        lines = ["iteration,env_steps,mean_return"] + [f"{i + 1},{32 * (i + 1)},{float(i)}" for i in range(n)]
-        (run / "metrics.csv").write_text("\n".join(lines) + "\n")
+    run = tmp_path / "mlp" / "seed_0"
+    run.mkdir(parents=True)
+    lines = ["iteration,env_steps,reference_mean_return,mean_return,eval_return"] + [
+        f"{i + 1},{32 * (i + 1)},{float(i)},{10.0 + i},{20.0 + i if i == 1 else ''}" for i in range(4)]
+    (run / "metrics.csv").write_text("\n".join(lines) + "\n")
+    run = tmp_path / "gnn" / "seed_0"
+    run.mkdir(parents=True)
+    lines = ["iteration,env_steps,mean_return"] + [f"{i + 1},{32 * (i + 1)},{float(i)}" for i in range(2)]
+    (run / "metrics.csv").write_text("\n".join(lines) + "\n")
     logs = []
     sweep.report(tmp_path, ["mlp", "gnn"], log=logs.append)
     table = (tmp_path / "final_returns.md").read_text()
-    assert "| mlp | `--model.arch mlp` | 3.00 ± 0.00 | 1 | 3.00 | 128 |" in table
-    assert "| gnn |" in table and "| 64 |" in table
+    assert "| mlp | `--model.arch mlp` | 3.00 ± 0.00 | 1 | 3.00 | 21.00 (64) | 128 |" in table
+    assert "| gnn | `--model.arch gnn` | 1.00 ± 0.00 | 1 | 1.00 | - | 64 |" in table
     assert any("different env steps (64 to 128)" in line for line in logs)
 
 
