@@ -55,7 +55,7 @@ if str(REPO) not in sys.path:  # runnable as a script from anywhere
 from mmjax.config import VARIANTS, load_json  # noqa: E402
 from mmjax.model import parameter_counts  # noqa: E402
 from mmjax.policy import model_spec  # noqa: E402
-from mmjax.metrics import read_csv, reference_column  # noqa: E402
+from mmjax.metrics import latest_evaluation, read_csv, reference_column  # noqa: E402
 
 
 # With a sweep time limit, a run is not started with fewer minutes left: it would spend them compiling.
@@ -175,8 +175,8 @@ def final_return(rows: list[dict], fraction: float, column: str = "reference_mea
 
 def last_evaluation(rows: list[dict]) -> tuple[float, int | None]:
     """The run's latest periodic evaluation (``eval_return``) and its env steps; (NaN, None) if none."""
-    evals = [r for r in rows if math.isfinite(r.get("eval_return", math.nan))]
-    return (float(evals[-1]["eval_return"]), int(evals[-1]["env_steps"])) if evals else (math.nan, None)
+    row = latest_evaluation(rows)
+    return (float(row["eval_return"]), int(row["env_steps"])) if row else (math.nan, None)
 
 
 def parameter_count(path: Path) -> int | None:

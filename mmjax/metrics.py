@@ -255,6 +255,11 @@ def reference_column(header: Sequence[str]) -> str:
     return "reference_mean_return" if "reference_mean_return" in header else "mean_return"
 
 
+def latest_evaluation(rows: Sequence[Mapping[str, float]]) -> Mapping[str, float] | None:
+    """The last row with a periodic evaluation (a finite ``eval_return``), or None."""
+    return next((row for row in reversed(rows) if math.isfinite(row.get("eval_return", math.nan))), None)
+
+
 def _read_runs(runs: Sequence[str | Path], labels: Sequence[str] | None) -> tuple[list[str], list]:
     """The runs' labels (default: their folder names) and their (header, rows) of metrics.csv."""
     labels = list(labels) if labels else [Path(r).name for r in runs]
@@ -327,8 +332,8 @@ def comparison_table(runs: Sequence[str | Path], labels: Sequence[str] | None = 
         upto = [row for row in rows if row["env_steps"] <= at]
         last = upto[-1]
         ref = _cell(last.get("reference_mean_return", math.nan)) if "reference_mean_return" in header else "n/a"
-        evals = [row for row in upto if math.isfinite(row.get("eval_return", math.nan))]
-        ev = (f"{evals[-1]['eval_return']:.1f} ({int(evals[-1]['env_steps']):,})" if evals
+        evaluated = latest_evaluation(upto)
+        ev = (f"{evaluated['eval_return']:.1f} ({int(evaluated['env_steps']):,})" if evaluated
               else ("-" if "eval_return" in header else "n/a"))
         nan = _cell(float(np.mean([row["info_nan_reset"] for row in upto])), "{:.2f}") \
             if "info_nan_reset" in header else "n/a"
