@@ -27,7 +27,7 @@
 #   train        the default training run on the robots, TIME_MIN minutes
 #   ft1e8        the 1e8-step run on flat terrain (issue 21), TIME_MIN minutes a call: continued from
 #                FT_RUN or from the pack kept in FT_PACK, then packed into OUT/ft_1e8_run
-#   baselines    MetaMorph vs MLP vs GNN vs NM at an equal budget of BUDGET env steps
+#   baselines    MetaMorph vs MLP vs GNN vs NM (BASELINES) at an equal budget of BUDGET env steps
 #   zeroshot     the trained run on the test robots and the six variant kinds, into ZS_OUT; a call
 #                again with the same ZS_OUT goes on where a cut-off one stopped (per action mode).
 #                A ZS_OUT outside OUT (a device machine's /tmp, kept while it is warm) is also
@@ -55,7 +55,8 @@
 # default 800000), BASELINE_SHAPE (baselines' envs and rollout steps, default
 # "--envs 1024 --ppo.rollout-steps 20": 39 iterations of 20 480 samples in 0.8 M steps; "" = the
 # default preset's shape), SWEEP_MIN (baselines: minutes for one call, then call again to resume;
-# default 0 = no limit),
+# default 0 = no limit), BASELINES (baselines: the variants, default "metamorph mlp gnn nm"; a
+# subset per session, the figure of all of them then by sweep_baselines.py --plot-only),
 # PROFILE_SHAPES (profile: NxT shapes, default 2048x40; e.g. "2048x40 16384x5"), SEEDS
 # (baselines, default "0"), TRIALS (zeroshot, default 10), MAX_ENVS (zeroshot: envs per batch,
 # default 8192), ZS_RUN (the run zeroshot evaluates, default OUT/train_ft; e.g. OUT/baselines/metamorph/seed_0), TRAIN_FLAGS (more
@@ -76,6 +77,7 @@ TIME_MIN=${TIME_MIN:-8}
 BUDGET=${BUDGET:-800000}
 BASELINE_SHAPE=${BASELINE_SHAPE-"--envs 1024 --ppo.rollout-steps 20"}
 SWEEP_MIN=${SWEEP_MIN:-0}
+BASELINES=${BASELINES:-"metamorph mlp gnn nm"}
 SEEDS=${SEEDS:-0}
 TRIALS=${TRIALS:-10}
 TRAIN_FLAGS=${TRAIN_FLAGS:-}
@@ -221,7 +223,7 @@ for section in "${sections[@]}"; do
       run ft1e8_pack $PY -m mmjax.checkpoint pack "$FT_RUN" "$OUT/ft_1e8_run" ;;
     baselines)
       # shellcheck disable=SC2086
-      run baselines $PY experiments/sweep_baselines.py --variants metamorph mlp gnn nm --seeds $SEEDS \
+      run baselines $PY experiments/sweep_baselines.py --variants $BASELINES --seeds $SEEDS \
         --parallel 4 --time-limit-min "$SWEEP_MIN" --out "$OUT/baselines" -- --preset default --robots "$ROBOTS" --task ft \
         --total-steps "$BUDGET" $BASELINE_SHAPE --keep-checkpoints 1 $TRAIN_FLAGS ;;
     brax)

@@ -55,7 +55,7 @@ if str(REPO) not in sys.path:  # runnable as a script from anywhere
 from mmjax.config import VARIANTS, load_json  # noqa: E402
 from mmjax.model import parameter_counts  # noqa: E402
 from mmjax.policy import model_spec  # noqa: E402
-from mmjax.metrics import latest_evaluation, read_csv, reference_column  # noqa: E402
+from mmjax.metrics import latest_evaluation, read_csv, reference_column, table_cell  # noqa: E402
 
 
 # With a sweep time limit, a run is not started with fewer minutes left: it would spend them compiling.
@@ -240,11 +240,12 @@ def write_tables(results: dict, out: Path) -> tuple[Path, Path]:
     for variant, r in results.items():
         mean, std = _mean_std(r["final"])
         flags = " ".join(VARIANTS.get(variant, ())) or "(default)"
-        per_seed = ", ".join(f"{x:.2f}" for x in r["final"])
+        per_seed = ", ".join(table_cell(x, "{:.2f}") for x in r["final"])
         evals = ", ".join(f"{v:.2f} ({n:,})" if n is not None else "-" for v, n in r["evals"])
         params = f"{r['params']:,}" if r["params"] is not None else "?"
         steps = ", ".join(f"{n:,}" for n in r["env_steps"])
-        lines.append(f"| {variant} | `{flags}` | {mean:.2f} ± {std:.2f} | {len(r['seeds'])} | {per_seed} "
+        final = f"{mean:.2f} ± {std:.2f}" if math.isfinite(mean) else "-"  # not every robot has an episode yet
+        lines.append(f"| {variant} | `{flags}` | {final} | {len(r['seeds'])} | {per_seed} "
                      f"| {evals} | {steps} | {params} |")
     md.write_text("\n".join(lines) + "\n")
     with open(csv_path, "w", newline="") as f:

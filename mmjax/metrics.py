@@ -308,7 +308,7 @@ def plot_comparison(runs: Sequence[str | Path], path: str | Path, labels: Sequen
     return Path(path)
 
 
-def _cell(v, spec: str = "{:.1f}") -> str:
+def table_cell(v, spec: str = "{:.1f}") -> str:
     """A table cell: ``v`` formatted, "-" where it is not defined (None or not finite)."""
     return "-" if v is None or not math.isfinite(v) else spec.format(v)
 
@@ -331,13 +331,13 @@ def comparison_table(runs: Sequence[str | Path], labels: Sequence[str] | None = 
     for label, (header, rows) in zip(labels, tables):
         upto = [row for row in rows if row["env_steps"] <= at]
         last = upto[-1]
-        ref = _cell(last.get("reference_mean_return", math.nan)) if "reference_mean_return" in header else "n/a"
+        ref = table_cell(last.get("reference_mean_return", math.nan)) if "reference_mean_return" in header else "n/a"
         evaluated = latest_evaluation(upto)
         ev = (f"{evaluated['eval_return']:.1f} ({int(evaluated['env_steps']):,})" if evaluated
               else ("-" if "eval_return" in header else "n/a"))
-        nan = _cell(float(np.mean([row["info_nan_reset"] for row in upto])), "{:.2f}") \
+        nan = table_cell(float(np.mean([row["info_nan_reset"] for row in upto])), "{:.2f}") \
             if "info_nan_reset" in header else "n/a"
-        speed = _cell(float(np.nanmedian([row.get("steps_per_s", math.nan) for row in upto])), "{:,.0f}") \
+        speed = table_cell(float(np.nanmedian([row.get("steps_per_s", math.nan) for row in upto])), "{:,.0f}") \
             if "steps_per_s" in header else "n/a"
         lines.append(f"| {label} | {int(last['iteration'])} | {ref} | {ev} | {nan} | {speed} |")
     return "\n".join(lines)
@@ -360,9 +360,9 @@ def sessions_table(run: str | Path) -> str:
              "| reference_mean_return at its end |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for i, sess in enumerate(sessions, 1):
         start, done = sess["iterations"]
-        lines.append(f"| {i} | {start}-{done} | {_cell(done * batch, '{:,.0f}')} | {sess['device']} "
-                     f"| {_cell(sess['compile_s'])} | {_cell(sess['session_s'])} "
-                     f"| {_cell(sess['steps_per_s_median'], '{:,.0f}')} | {_cell(sess['reference_mean_return'])} |")
+        lines.append(f"| {i} | {start}-{done} | {table_cell(done * batch, '{:,.0f}')} | {sess['device']} "
+                     f"| {table_cell(sess['compile_s'])} | {table_cell(sess['session_s'])} "
+                     f"| {table_cell(sess['steps_per_s_median'], '{:,.0f}')} | {table_cell(sess['reference_mean_return'])} |")
     total = lambda key: sum(s[key] for s in sessions if s[key] is not None and math.isfinite(s[key]))  # noqa: E731
     lines.append(f"| all {len(sessions)} | {sessions[0]['iterations'][0]}-{sessions[-1]['iterations'][1]} | | "
                  f"| {total('compile_s'):.1f} | {total('session_s'):.1f} | | |")
