@@ -9,8 +9,10 @@ checkpoint (`mmjax.finetune`), OUT/scratch is the same config without it (the so
 architecture, fresh weights). A run folder that already exists is resumed (so the script can be
 re-run after an interruption, or with a larger ``--total-steps``).
 
-Then both learning curves (mean return over robots, each robot's last 10 episodes, against env
-steps; smoothed over ``--smooth`` iterations) go into OUT/finetune_vs_scratch.png, with the
+Then both learning curves (the reference's training figure, ``reference_mean_return``: per robot
+the mean of its last 10 episode returns, averaged over all robots, defined once every robot has
+finished an episode; ``mean_return`` for runs written before that column; against env steps,
+smoothed over ``--smooth`` iterations) go into OUT/finetune_vs_scratch.png, with the
 sample-efficiency ratio: env steps scratch needs to first reach a return level / env steps the
 fine-tuned run needs. The level is ``--level``, or by default ``--fraction`` (0.8) of the way
 from scratch's first to its best smoothed return. Numbers also in OUT/finetune_vs_scratch.json.
@@ -54,13 +56,14 @@ def compare(scratch_dir: Path, finetune_dir: Path, out_dir: Path, *, smooth_k: i
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mmjax.metrics import read_csv
+    from mmjax.metrics import read_csv, reference_column
 
     curves = {}
     for name, d in (("scratch", scratch_dir), ("fine-tune", finetune_dir)):
-        _, rows = read_csv(d / "metrics.csv")
+        header, rows = read_csv(d / "metrics.csv")
         steps = np.array([r["env_steps"] for r in rows], float)
-        curves[name] = (steps, smooth(np.array([r.get("mean_return", np.nan) for r in rows], float), smooth_k))
+        column = reference_column(header)
+        curves[name] = (steps, smooth(np.array([r.get(column, np.nan) for r in rows], float), smooth_k))
     s_steps, s_curve = curves["scratch"]
     finite = s_curve[np.isfinite(s_curve)]
     if level is None:
@@ -74,7 +77,7 @@ def compare(scratch_dir: Path, finetune_dir: Path, out_dir: Path, *, smooth_k: i
             ax.axvline(reach[name], color=line.get_color(), ls=":", lw=1)
     ax.axhline(level, color="grey", ls="--", lw=0.8, label=f"level {level:.1f}")
     ax.set_xlabel("env steps")
-    ax.set_ylabel(f"mean return over robots (smoothed {smooth_k})")
+    ax.set_ylabel(f"reference_mean_return (smoothed {smooth_k})")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     ratio_text = f"{ratio:.2f}x" if math.isfinite(ratio) else ("n/a: fine-tune never reached it" if not

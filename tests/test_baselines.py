@@ -451,3 +451,28 @@ def test_real_env_observations_carry_the_robots_trees():
         assert list(table[k, : len(robot.limbs)]) == [limb.parent for limb in robot.limbs]
         assert (table[k, len(robot.limbs):] == -1).all()
     assert any(len(robot.children(0)) > 1 for robot in robots)  # a tree the augmentation reorders
+
+
+def test_finetune_vs_scratch_reads_the_reference_figure_and_the_steps_to_a_level(tmp_path):
+    """experiments/finetune_vs_scratch.py's comparison on two written runs: the curves are the
+    reference's figure (not ``mean_return``, set here to a decoy that would reach the level at
+    once), smoothed; the level defaults to 80 % of the way from scratch's first to its best
+    smoothed value, and the ratio is scratch's env steps to the level over the fine-tuned run's."""
+    script = load_script("finetune_vs_scratch")
+    ref = {"scratch": [np.nan, np.nan, 0.0, 2.0, 4.0, 6.0, 8.0, 10.0],
+           "fine-tune": [np.nan, 6.0, 8.0, 9.0, 10.0, 10.0, 10.0, 10.0]}
+    for name, values in ref.items():
+        run = tmp_path / name
+        run.mkdir()
+        lines = ["iteration,env_steps,reference_mean_return,mean_return"] + [
+            f"{i + 1},{100 * (i + 1)},{'' if np.isnan(v) else v},100.0" for i, v in enumerate(values)]
+        (run / "metrics.csv").write_text("\n".join(lines) + "\n")
+    result = script.compare(tmp_path / "scratch", tmp_path / "fine-tune", tmp_path, smooth_k=1)
+    assert result["level"] == pytest.approx(8.0)  # 0 + 0.8 * (10 - 0)
+    assert result["steps_to_level"] == {"scratch": 700.0, "fine-tune": 300.0}
+    assert result["sample_efficiency_ratio"] == pytest.approx(700 / 300)
+    assert result["final"] == {"scratch": 10.0, "fine-tune": 10.0}
+    assert (tmp_path / "finetune_vs_scratch.png").stat().st_size > 0
+    assert json.loads((tmp_path / "finetune_vs_scratch.json").read_text())["steps_to_level"]["scratch"] == 700.0
+    smoothed = script.compare(tmp_path / "scratch", tmp_path / "fine-tune", tmp_path, smooth_k=2, level=5.0)
+    assert smoothed["steps_to_level"] == {"scratch": 600.0, "fine-tune": 200.0}  # (4 + 6) / 2; 6 alone
