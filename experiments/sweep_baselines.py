@@ -188,7 +188,7 @@ def parameter_count(path: Path) -> int | None:
 
 def collect(out: Path, variants: list[str] | None = None, fraction: float = 0.1) -> dict:
     """{variant: {"seeds": [...], "steps": (n,), "curves": (S, n), "final": [...], "evals": [(return,
-    env steps), ...], "env_steps": [...], "params": int}}
+    env steps), ...], "columns": the metrics.csv columns read, "env_steps": [...], "params": int}}
     from the runs under OUT (all variants found there, or the given ones in that order). Curves
     of a variant are cut to its shortest run."""
     found = sorted(p.name for p in out.iterdir() if p.is_dir() and any(p.glob("seed_*/metrics.csv")))
@@ -196,12 +196,13 @@ def collect(out: Path, variants: list[str] | None = None, fraction: float = 0.1)
     result = {}
     for variant in order:
         runs = sorted((out / variant).glob("seed_*/metrics.csv"), key=lambda p: int(p.parent.name[5:]))
-        seeds, curves, finals, evals, steps, ends = [], [], [], [], None, []
+        seeds, curves, finals, evals, columns, steps, ends = [], [], [], [], set(), None, []
         for csv_path in runs:
             header, rows = read_csv(csv_path)
             if not rows:
                 continue
             column = reference_column(header)
+            columns.add(column)
             seeds.append(int(csv_path.parent.name[5:]))
             curves.append(np.array([r.get(column, math.nan) for r in rows], float))
             finals.append(final_return(rows, fraction, column))
@@ -218,6 +219,7 @@ def collect(out: Path, variants: list[str] | None = None, fraction: float = 0.1)
             "curves": np.stack([c[:n] for c in curves]),
             "final": finals,
             "evals": evals,
+            "columns": sorted(columns),
             "env_steps": ends,
             "params": parameter_count(runs[0].parent),
         }
@@ -273,7 +275,8 @@ def plot(results: dict, out: Path, title: str = "") -> Path:
         line, = ax.plot(r["steps"], mean, label=f"{variant} ({len(r['seeds'])} seeds)")
         ax.fill_between(r["steps"], mean - std, mean + std, color=line.get_color(), alpha=0.2, linewidth=0)
     ax.set_xlabel("env steps")
-    ax.set_ylabel("reference_mean_return (all robots, last 10 episodes each)")
+    read = sorted({c for r in results.values() for c in r["columns"]})
+    ax.set_ylabel(" / ".join(read) + " (last 10 episodes per robot)")
     ax.set_title(title or out.name)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)

@@ -428,7 +428,8 @@ def test_sweep_report_says_when_runs_end_at_different_env_steps(tmp_path):
     lines = ["iteration,env_steps,mean_return"] + [f"{i + 1},{32 * (i + 1)},{float(i)}" for i in range(2)]
     (run / "metrics.csv").write_text("\n".join(lines) + "\n")
     logs = []
-    sweep.report(tmp_path, ["mlp", "gnn"], log=logs.append)
+    results = sweep.report(tmp_path, ["mlp", "gnn"], log=logs.append)
+    assert results["mlp"]["columns"] == ["reference_mean_return"] and results["gnn"]["columns"] == ["mean_return"]
     table = (tmp_path / "final_returns.md").read_text()
     assert "| mlp | `--model.arch mlp` | 3.00 ± 0.00 | 1 | 3.00 | 21.00 (64) | 128 |" in table
     assert "| gnn | `--model.arch gnn` | 1.00 ± 0.00 | 1 | 1.00 | - | 64 |" in table
