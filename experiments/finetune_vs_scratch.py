@@ -58,11 +58,12 @@ def compare(scratch_dir: Path, finetune_dir: Path, out_dir: Path, *, smooth_k: i
 
     from mmjax.metrics import read_csv, reference_column
 
-    curves = {}
+    curves, read = {}, set()
     for name, d in (("scratch", scratch_dir), ("fine-tune", finetune_dir)):
         header, rows = read_csv(d / "metrics.csv")
         steps = np.array([r["env_steps"] for r in rows], float)
         column = reference_column(header)
+        read.add(column)
         curves[name] = (steps, smooth(np.array([r.get(column, np.nan) for r in rows], float), smooth_k))
     s_steps, s_curve = curves["scratch"]
     finite = s_curve[np.isfinite(s_curve)]
@@ -77,7 +78,7 @@ def compare(scratch_dir: Path, finetune_dir: Path, out_dir: Path, *, smooth_k: i
             ax.axvline(reach[name], color=line.get_color(), ls=":", lw=1)
     ax.axhline(level, color="grey", ls="--", lw=0.8, label=f"level {level:.1f}")
     ax.set_xlabel("env steps")
-    ax.set_ylabel(f"reference_mean_return (smoothed {smooth_k})")
+    ax.set_ylabel(f"{' / '.join(sorted(read))} (smoothed {smooth_k})")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     ratio_text = f"{ratio:.2f}x" if math.isfinite(ratio) else ("n/a: fine-tune never reached it" if not
