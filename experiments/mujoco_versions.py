@@ -6,14 +6,15 @@ MuJoCo it pins (4.x). This measures what changes between versions on the robots 
 three steps, each a subcommand:
 
 * ``export`` (this project's environment): every robot's native MJCF (its own XML with the
-  floor, as the equivalence check builds it), random valid states and two action sequences,
-  written to OUT.
+  floor, as the equivalence check builds it), the same with MuJoCo 2.0's capsule inertia
+  (`unimals.robot.with_old_capsule_inertia`, explicit inertials), random valid states and
+  random actions, written to OUT.
 * ``measure`` (any Python with ``mujoco`` and ``numpy``, so an old MuJoCo can run it; it imports
   nothing of this project): per robot, the compiled model's inertial and joint parameters;
   ``qacc`` of ``mj_forward`` and the state after one control step (4 ``mj_step``) from each
   state; and the torso's path over 50 control steps of random actions from the rest pose. The
-  same model with MuJoCo 2.0's capsule inertia (below) gives its masses and ``qacc`` beside.
-  Written to OUT/mujoco-VERSION.npz.
+  model with MuJoCo 2.0's capsule inertia gives its masses and ``qacc`` beside. Written to
+  OUT/mujoco-VERSION.npz.
 * ``compare A B``: the differences, as a Markdown table, and what the old capsule inertia
   changes in B.
 
@@ -21,7 +22,8 @@ MuJoCo before 2.1.1 computed a capsule's mass and inertia (``inertiafromgeom``) 
 cylinder of the capsule's radius and of its middle section's length plus one radius (MuJoCo's
 changelog, 2.1.1); from 2.1.1 on they are the capsule's own. The limbs of the robots are
 capsules whose inertia comes from their geoms, so the original method's robots had other masses
-and inertias than the same XML has now, whatever else the versions share.
+and inertias than the same XML has now, whatever else the versions share (the env's
+``--env.exact-capsule-inertia False`` gives the old ones).
 
     python experiments/mujoco_versions.py export --robots ../shared/unimals_100/train --out /tmp/mjv
     python experiments/mujoco_versions.py measure --out /tmp/mjv          # with this MuJoCo
@@ -34,7 +36,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import mujoco
@@ -48,20 +49,22 @@ RANDOM_STEPS = 50
 
 
 def export(robots_dir: str, out: Path, states: int, seed: int) -> None:
-    """Writes OUT/xml/NAME.xml and OUT/inputs.npz (per robot: qpos, qvel, ctrl of the states,
-    and the random actions)."""
+    """Writes OUT/xml/NAME.xml, OUT/xml_old/NAME.xml (MuJoCo 2.0's capsule inertia) and
+    OUT/inputs.npz (per robot: qpos, qvel, ctrl of the states, and the random actions)."""
     # Imported here: ``measure`` must run where only mujoco and numpy are installed.
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from mmjax.equivalence import sample_states
-    from unimals.robot import load_robot_dir, native_mjcf
+    from unimals.robot import load_robot_dir, native_mjcf, with_old_capsule_inertia
 
     rng = np.random.default_rng(seed)
-    (out / "xml").mkdir(parents=True, exist_ok=True)
+    for sub in ("xml", "xml_old"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
     arrays, names = {}, []
     for robot in load_robot_dir(robots_dir):
         xml = native_mjcf(robot)
         native = mujoco.MjModel.from_xml_string(xml)
         (out / "xml" / f"{robot.name}.xml").write_text(xml)
+        (out / "xml_old" / f"{robot.name}.xml").write_text(native_mjcf(with_old_capsule_inertia(robot)))
         qpos, qvel, ctrl = sample_states(native, robot, states, rng, 0.0)
         arrays.update({f"{robot.name}/qpos": qpos, f"{robot.name}/qvel": qvel, f"{robot.name}/ctrl": ctrl,
                        f"{robot.name}/random": rng.uniform(-1, 1, (RANDOM_STEPS, native.nu))})
@@ -69,32 +72,6 @@ def export(robots_dir: str, out: Path, states: int, seed: int) -> None:
     np.savez_compressed(out / "inputs.npz", **arrays)
     (out / "robots.json").write_text(json.dumps(names))
     print(f"exported {len(names)} robots, {states} states each -> {out}")
-
-
-def old_capsule_inertia(xml: str):
-    """The model of ``xml`` with MuJoCo 2.0's capsule inertia: each body's mass, centre of mass
-    and inertia read from a copy whose capsules are cylinders extended by half a radius at both
-    ends (the same density), everything else the model's own."""
-    root = ET.fromstring(xml)
-    capsules = 0
-    for geom in root.find("worldbody").iter("geom"):
-        if geom.get("type") == "capsule":
-            if geom.get("fromto") is None:
-                raise ValueError("a capsule without fromto: its axis is not read here")
-            a, b = np.array(geom.get("fromto").split(), float).reshape(2, 3)
-            axis = (b - a) / np.linalg.norm(b - a)
-            half_radius = 0.5 * float(geom.get("size").split()[0])
-            geom.set("type", "cylinder")
-            geom.set("fromto", " ".join(repr(float(x)) for x in (*(a - half_radius * axis), *(b + half_radius * axis))))
-            capsules += 1
-    m = mujoco.MjModel.from_xml_string(xml)
-    if capsules != int((m.geom_type == mujoco.mjtGeom.mjGEOM_CAPSULE).sum()):
-        raise ValueError("a capsule of another class or default was not rewritten")
-    cylinders = mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode"))
-    for field in ("body_mass", "body_ipos", "body_iquat", "body_inertia"):
-        getattr(m, field)[:] = getattr(cylinders, field)
-    mujoco.mj_setConst(m, mujoco.MjData(m))  # the constants derived from the masses
-    return m
 
 
 def _torso_path(m, d, torso: int, actions: np.ndarray) -> np.ndarray:
@@ -140,7 +117,7 @@ def measure(out: Path) -> Path:
         result.update({f"{name}/{k}": v for k, v in _from_states(m, *states).items()})
         torso = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, TORSO)
         result[f"{name}/random_path"] = _torso_path(m, mujoco.MjData(m), torso, inputs[f"{name}/random"])
-        old = old_capsule_inertia(xml)
+        old = mujoco.MjModel.from_xml_string((out / "xml_old" / f"{name}.xml").read_text())
         result[f"{name}/old_body_mass"] = np.array(old.body_mass)
         result[f"{name}/old_qacc"] = _from_states(old, *states)["qacc"]
     path = out / f"mujoco-{mujoco.__version__}.npz"

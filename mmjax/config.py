@@ -351,6 +351,13 @@ class EnvConfig:
     """The original drops the robots' <contact><exclude> pairs. True: kept. (A template option:
     used when the env's template is built from robots.)"""
 
+    exact_capsule_inertia: bool = True
+    """The original ran MuJoCo 2.0, which gave a capsule limb the mass and inertia of a cylinder
+    of its radius, as long as its middle section plus one radius (3-5 % lighter than the
+    capsule); MuJoCo from 2.1.1 on gives the capsule's own. True: the capsule's own. False: the
+    original's (`unimals.robot.with_old_capsule_inertia`). (Used when the env's template is
+    built from robots.)"""
+
     dfs_augmentation: bool = False
     """DFS-order augmentation (the paper's): every episode sees its robot's tokens in a random
     depth-first order (the children of every limb visited in a random order), actions mapped
@@ -363,7 +370,7 @@ class EnvConfig:
         """Every env-side fix off (the original's behaviour)."""
         return EnvConfig(
             renormalize_reset_quat=False, exact_heightmap=False, obstacles_on_floor=False,
-            keep_contact_exclusions=False, **kw,
+            keep_contact_exclusions=False, exact_capsule_inertia=False, **kw,
         )
 
     def problems(self) -> list[str]:

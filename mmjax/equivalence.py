@@ -57,7 +57,7 @@ from mmjax import physics
 from mmjax.config import contact_cap_problem
 from mmjax.errors import reports_user_errors
 from mmjax.template import build_template
-from unimals.robot import load_robot_dir, native_mjcf
+from unimals.robot import load_robot_dir, native_mjcf, with_old_capsule_inertia
 
 TOL = 1e-6
 # Warp's float32 against C's float64: float32 rounding (6e-8) grown by the contact solve stays
@@ -550,6 +550,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--solver-iterations", type=int, default=None,
                    help="cap the template's solver iterations (MuJoCo's default is 100; the env's --env.solver-iterations)")
     p.add_argument("--drop-exclusions", action="store_true", help="the reference's contact rule")
+    p.add_argument("--old-capsule-inertia", action="store_true",
+                   help="MuJoCo 2.0's capsule inertia, as the reference trained with (the env's --env.exact-capsule-inertia False)")
     p.add_argument("--max-contacts", type=max_contacts_arg, default="exact",
                    help="cap the contacts per env: 'exact' (the env's default), N or 'none' (the env's --env.max-contacts)")
     p.add_argument("--physics-precision", choices=("default", "high", "highest"), default="highest",
@@ -577,6 +579,8 @@ def _run(args, out) -> int:
         print(f"error: --{problem}", file=sys.stderr)
         return 2
     robots = load_robot_dir(args.robot_dir, limit=args.limit, max_limbs=getattr(args, "max_limbs", 12))
+    if getattr(args, "old_capsule_inertia", False):
+        robots = [with_old_capsule_inertia(r) for r in robots]
     template = build_template(robots, keep_exclusions=not getattr(args, "drop_exclusions", False),
                               max_contacts=getattr(args, "max_contacts", "exact"), progress=not args.json)
     summary = template.summary()

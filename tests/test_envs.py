@@ -611,26 +611,6 @@ def test_line_search_cap_covers_what_mujoco_c_needs(robots):
         assert ncon.max() >= 1
 
 
-def test_old_capsule_inertia_is_the_extended_cylinder():
-    """experiments/mujoco_versions.py: MuJoCo 2.0's capsule mass and inertia, those of a
-    cylinder of the middle section's length plus one radius, against the formulas; the model's
-    own (MuJoCo >= 2.1.1) is the exact capsule's."""
-    mod = load_script("mujoco_versions")
-    rho, r, length = 900.0, 0.05, 0.25
-    xml = f"""<mujoco><worldbody><body><freejoint/>
-      <geom type="capsule" fromto="0 0 0 {length} 0 0" size="{r}" density="{rho}"/>
-    </body></worldbody></mujoco>"""
-    exact = mujoco.MjModel.from_xml_string(xml)
-    old = mod.old_capsule_inertia(xml)
-    np.testing.assert_allclose(exact.body_mass[1], rho * np.pi * r**2 * (length + 4 * r / 3), rtol=1e-12)
-    mass = rho * np.pi * r**2 * (length + r)
-    np.testing.assert_allclose(old.body_mass[1], mass, rtol=1e-12)
-    axial, transverse = mass * r**2 / 2, mass * (3 * r**2 + (length + r) ** 2) / 12
-    np.testing.assert_allclose(sorted(old.body_inertia[1]), [axial, transverse, transverse], rtol=1e-12)
-    np.testing.assert_allclose(old.body_ipos[1], [length / 2, 0, 0], atol=1e-12)
-    assert old.geom_type[0] == mujoco.mjtGeom.mjGEOM_CAPSULE  # the collision shape is kept
-
-
 def test_mujoco_versions_compares_one_version_with_itself(tmp_path):
     """experiments/mujoco_versions.py end to end on the bundled robots: measured twice with the
     same MuJoCo, every difference is 0; the old capsule inertia makes the robots lighter."""

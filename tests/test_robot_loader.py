@@ -9,7 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from unimals.robot import RobotError, load_robot, load_robot_dir, native_mjcf
+import mujoco
+
+from unimals.robot import RobotError, load_robot, load_robot_dir, native_mjcf, with_old_capsule_inertia
 
 from benchmark_robots import BENCHMARK, REASON as BENCHMARK_REASON
 
@@ -87,6 +89,30 @@ BAD_CASES = {
         "expected x, y, or x then y",
     ),
 }
+
+
+def test_old_capsule_inertia_is_the_extended_cylinder():
+    """MuJoCo 2.0's capsule mass and inertia: a cylinder of the capsule's radius and density, as
+    long as its middle section plus one radius, about the capsule's axis; the torso's sphere and
+    the collision shapes unchanged; the native model compiles the same values; and a second
+    application changes nothing (the inertials are the XML's own then)."""
+    robot = load_robot(HERE / "robots" / "xml" / "biped.xml")
+    old = with_old_capsule_inertia(robot)
+    native = mujoco.MjModel.from_xml_string(native_mjcf(old))
+    assert old.limbs[0] == robot.limbs[0]
+    for new, limb in zip(old.limbs[1:], robot.limbs[1:]):
+        r, half = limb.geom_size[0], limb.geom_size[1]
+        rho = limb.mass / (np.pi * r**2 * (2 * half + 4 * r / 3))  # MuJoCo's own: the capsule
+        mass = rho * np.pi * r**2 * (2 * half + r)
+        np.testing.assert_allclose(new.mass, mass, rtol=1e-12)
+        axial, transverse = mass * r**2 / 2, mass * (3 * r**2 + (2 * half + r) ** 2) / 12
+        np.testing.assert_allclose(sorted(new.inertia), [axial, transverse, transverse], rtol=1e-12)
+        np.testing.assert_allclose(new.ipos, limb.geom_pos, atol=1e-15)
+        assert (new.geom_type, new.geom_size, new.geom_pos) == (limb.geom_type, limb.geom_size, limb.geom_pos)
+        b = mujoco.mj_name2id(native, mujoco.mjtObj.mjOBJ_BODY, limb.name)
+        np.testing.assert_allclose(native.body_mass[b], new.mass, rtol=1e-15)
+        np.testing.assert_allclose(native.body_inertia[b], new.inertia, rtol=1e-15)
+    assert with_old_capsule_inertia(old) == old
 
 
 @pytest.mark.parametrize("case", sorted(BAD_CASES))

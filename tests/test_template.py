@@ -138,6 +138,24 @@ def test_check_command_passes_on_sample(tmp_path):
     assert any(r["contact_fraction"] > 0 for r in report["results"])  # contacts were exercised
 
 
+def test_old_capsule_inertia_template_matches_native_mujoco(two_robots):
+    """``--env.exact-capsule-inertia False`` (the reference preset's): the env's template has
+    MuJoCo 2.0's lighter capsule limbs, the torso as it was, and passes the equivalence check
+    against native MuJoCo C built from the same robots."""
+    from mmjax.envs import EnvConfig
+    from mmjax.envs.core import template_for
+    from mmjax.equivalence import check_template
+
+    exact = template_for(two_robots, EnvConfig())
+    old = template_for(two_robots, EnvConfig(exact_capsule_inertia=False))
+    for e, o in zip(exact.mj_models, old.mj_models):
+        assert o.body_mass[1] == e.body_mass[1]  # the torso's sphere
+        assert 0.9 * e.body_mass[2:].sum() < o.body_mass[2:].sum() < 0.97 * e.body_mass[2:].sum()
+    with jax.enable_x64(True):
+        results = check_template(old, num_states=20, float32=False, rollout_steps=0)
+    assert [r.passed for r in results] == [True, True], results
+
+
 def test_check_command_bad_folder(tmp_path):
     from mmjax.equivalence import main
 

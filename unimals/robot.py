@@ -363,6 +363,57 @@ def load_robot_dir(
     return [load_robot(f, max_limbs=max_limbs) for f in files]
 
 
+def with_old_capsule_inertia(robot: Robot) -> Robot:
+    """``robot`` with the capsule inertia of MuJoCo before 2.1.1, the one the original method
+    trained with (MuJoCo 2.0). Those versions gave a capsule whose mass and inertia come from its
+    geom those of a cylinder of the same radius and density (or the geom's own ``mass``), as
+    long as the capsule's middle section plus one radius; later versions give the capsule's own,
+    which weighs more. Each capsule limb without an ``<inertial>`` of its own gets that
+    cylinder's as an explicit ``<inertial>`` in the XML (so the native model and the template
+    agree), and its limb records the values MuJoCo compiles from it. The torso's sphere is the
+    same in every version."""
+    root = ET.fromstring(robot.xml)
+    compiler = root.find("compiler")
+    mode = "auto" if compiler is None else compiler.get("inertiafromgeom", "auto")
+    if mode == "false":
+        return robot  # no inertia comes from the geoms
+    if mode == "true":  # the geoms' inertia replaces any inertial: make the ones written below count
+        compiler.set("inertiafromgeom", "auto")
+    bodies = {b.get("name"): b for b in root.find("worldbody").iter("body")}
+    changed = []
+    for limb in robot.limbs:
+        body = bodies[limb.name]
+        own = body.find("inertial")
+        if limb.geom_type != "capsule" or (own is not None and mode == "auto"):
+            continue  # a sphere, or an inertia the XML gives itself
+        if own is not None:
+            body.remove(own)
+        r, half = limb.geom_size[0], limb.geom_size[1]
+        mass = limb.mass  # a geom's own mass stays; from a density, the shorter solid weighs less
+        if body.find("geom").get("mass") is None:
+            mass *= (2 * half + r) / (2 * half + 4 * r / 3)
+        axial, transverse = mass * r**2 / 2, mass * (3 * r**2 + (2 * half + r) ** 2) / 12
+        inertial = ET.Element("inertial", pos=" ".join(map(repr, limb.geom_pos)),
+                              quat=" ".join(map(repr, limb.geom_quat)), mass=repr(mass),
+                              diaginertia=f"{transverse!r} {transverse!r} {axial!r}")
+        body.insert(0, inertial)
+        changed.append(limb.name)
+    xml = ET.tostring(root, encoding="unicode")
+    try:
+        model = mujoco.MjModel.from_xml_string(xml)
+    except Exception as e:
+        raise RobotError(robot.path, f"MuJoCo cannot compile it with the old capsule inertia: {e}") from None
+
+    def compiled(limb: Limb) -> Limb:
+        if limb.name not in changed:
+            return limb
+        b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, limb.name)
+        return dataclasses.replace(limb, mass=float(model.body_mass[b]), inertia=_tuple(model.body_inertia[b]),
+                                   ipos=_tuple(model.body_ipos[b]), iquat=_tuple(model.body_iquat[b]))
+
+    return dataclasses.replace(robot, limbs=tuple(compiled(limb) for limb in robot.limbs), xml=xml)
+
+
 def native_mjcf(robot: Robot, *, ground_z: float = 0.0, keep_exclusions: bool = True) -> str:
     """The robot's own MJCF as MetaMorph trains it: a floor plane at ``ground_z`` (the torso is
     raised by the same amount), ``filterparent`` enabled, and the contact exclusions kept or

@@ -41,6 +41,7 @@ from mmjax import physics
 from mmjax.config import TASKS, EnvConfig
 from mmjax.errors import UserError
 from mmjax.template import Template, build_template, contact_cap
+from unimals.robot import with_old_capsule_inertia
 
 FALL_RATIOS = {"ft": 0.5, "vt": 0.3, "obstacles": 0.5, "cylinders": 0.5, "escape": 0.5}
 TORSO = 1  # MuJoCo body id of the torso (template slot 0)
@@ -310,6 +311,8 @@ class Env:
 def template_for(robots: Sequence, config: EnvConfig, task: str = "ft", **kw) -> Template:
     """The template of ``robots`` with the task's terrain geom."""
     spec = T.spec_for(task, config.exact_heightmap, config.obstacles_on_floor)
+    if not config.exact_capsule_inertia:
+        robots = [with_old_capsule_inertia(r) for r in robots]
     return build_template(
         robots, keep_exclusions=config.keep_contact_exclusions, terrain=None if spec is None else spec.geom(),
         max_contacts=config.max_contacts, **kw
