@@ -63,7 +63,8 @@
 # `python -m mmjax.train` flags for train and baselines, e.g. "--model.matmul-dtype bfloat16"),
 # BRAX_BUDGET (brax, default 5242880: 64 iterations of the default preset, 16 Brax epochs of 4),
 # FT_RUN (ft1e8: the run folder, default /tmp/ft), FT_PACK (ft1e8: the pack it continues from,
-# default experiments/ft_1e8_run), ZS_OUT (zeroshot: its folder, default OUT/zero_shot).
+# default experiments/ft_1e8_run), ZS_OUT (zeroshot: its folder, default OUT/zero_shot), ZS_MIN
+# (zeroshot: stop after that many minutes, keeping the modes it finished; run again to go on).
 # Timed pieces take a file lock (MMJAX_BENCH_LOCK) so that concurrent benchmark processes compile
 # together but never time together.
 set -euo pipefail
@@ -235,12 +236,18 @@ for section in "${sections[@]}"; do
       run brax_plot $PY -m mmjax.metrics compare "$OUT/brax/metamorph/seed_0" "$OUT/brax/mlp/seed_0" \
         "$OUT/brax/brax_ppo/seed_0" --labels MetaMorph "mmjax MLP" "Brax PPO (MLP)" --out "$OUT/brax/brax_ppo_ft.png" ;;
     zeroshot)
-      run zeroshot $PY experiments/zero_shot.py --runs "$ZS_RUN" --labels MetaMorph --task ft \
+      # ZS_MIN: stop after that many minutes (a device call's limit); the modes done by then stay
+      # in ZS_OUT and are packed, and the same command goes on with the rest.
+      limit=(); [[ -n "${ZS_MIN:-}" ]] && limit=(timeout "${ZS_MIN}m")
+      status=0
+      run zeroshot "${limit[@]}" $PY experiments/zero_shot.py --runs "$ZS_RUN" --labels MetaMorph --task ft \
         --out "$ZS_OUT" --trials "$TRIALS" --per-robot 1 --with-train \
-        --train-robots "$ROBOTS" --one-compile --max-envs "$MAX_ENVS"
-      if [[ "$(realpath -m "$ZS_OUT")" != "$(realpath -m "$OUT")"/* ]]; then
+        --train-robots "$ROBOTS" --one-compile --max-envs "$MAX_ENVS" || status=$?
+      if [[ $status -eq 124 ]]; then echo "== zeroshot: stopped after ZS_MIN=$ZS_MIN min; run it again to go on" | tee -a "$OUT/zeroshot.log"; fi
+      if [[ "$(realpath -m "$ZS_OUT")" != "$(realpath -m "$OUT")"/* && -d "$ZS_OUT" ]]; then
         tar -C "$ZS_OUT" --exclude=./variants -czf "$OUT/zero_shot.tgz" .
-      fi ;;
+      fi
+      [[ $status -eq 0 || $status -eq 124 ]] || exit "$status" ;;
     *) echo "unknown section '$section' (see the header of $0)" >&2; exit 2 ;;
   esac
 done
