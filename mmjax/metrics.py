@@ -10,6 +10,7 @@ one uninterrupted run.
     python -m mmjax.metrics sessions OUT  # a table of the run's sessions (OUT/summary.json)
     python -m mmjax.metrics compare A B --labels a b --out ab.png   # curves, and ab.md: a table
                                                                    # of the runs at equal env steps
+    python -m mmjax.metrics robots OUT --at 500 1000 --out robots.png   # the spread over robots
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from mmjax.config import load_json
 from mmjax.files import write_csv, write_text
 
 # Columns that depend on wall-clock time: everything else is reproducible exactly on CPU.
@@ -369,6 +371,83 @@ def sessions_table(run: str | Path) -> str:
     return "\n".join(lines)
 
 
+def per_robot(run: str | Path, iteration: int | None = None) -> tuple[dict[str, float], dict[str, float], dict[str, float]]:
+    """(the metrics row, return per robot, mean episode length per robot) of a run at an
+    iteration (default its last row): each robot's ``return/NAME`` and ``length/NAME`` columns,
+    the means of its last 10 episodes, NaN for a robot without one yet."""
+    header, rows = read_csv(Path(run) / "metrics.csv")
+    names = [h.split("/", 1)[1] for h in header if h.startswith("return/")]
+    if not rows or not names:
+        raise ValueError(f"{run}: no per-robot returns in metrics.csv")
+    if iteration is None:
+        row = rows[-1]
+    else:
+        found = [r for r in rows if int(r["iteration"]) == iteration]
+        if not found:
+            raise ValueError(f"{run}: no iteration {iteration} in metrics.csv "
+                             f"(it holds {int(rows[0]['iteration'])}-{int(rows[-1]['iteration'])})")
+        row = found[-1]
+    return row, {n: row[f"return/{n}"] for n in names}, {n: row.get(f"length/{n}", math.nan) for n in names}
+
+
+DECILES = tuple(range(10, 100, 10))
+
+
+def robots_table(run: str | Path, at: Sequence[int] | None = None) -> str:
+    """A Markdown table of how a run's return spreads over its robots, one row per iteration of
+    `at` (default the last): the mean over robots (the reference's figure, once every robot has an
+    episode), the deciles, the lowest and highest robot, the robots whose episodes reach the time
+    limit (mean length at least 99 % of the run's episode length) with their mean return, and the
+    robots whose episodes end before half of it on average."""
+    tables = [per_robot(run, iteration) for iteration in (at or [None])]
+    limit = load_json(Path(run) / "config.json").env.episode_length
+    lines = ["| iteration | env steps | robots with episodes | mean | deciles (10 % ... 90 %) | lowest | highest "
+             f"| at the time limit ({limit} steps): robots, their mean | ending before step {limit // 2} |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for row, returns, lengths in tables:
+        r = np.array(list(returns.values()))
+        n = np.array(list(lengths.values()))
+        seen = np.isfinite(r)
+        if not seen.any():
+            raise ValueError(f"{run}: no robot has an episode at iteration {int(row['iteration'])}")
+        walk = seen & (n >= 0.99 * limit)
+        deciles = " / ".join(f"{v:.0f}" for v in np.percentile(r[seen], DECILES))
+        lines.append(f"| {int(row['iteration'])} | {int(row['env_steps']):,} | {int(seen.sum())} of {len(r)} "
+                     f"| {r[seen].mean():.1f} | {deciles} | {r[seen].min():.1f} | {r[seen].max():.1f} "
+                     f"| {int(walk.sum())}, {table_cell(float(r[walk].mean()) if walk.any() else math.nan)} "
+                     f"| {int((seen & (n < limit / 2)).sum())} |")
+    return "\n".join(lines)
+
+
+def plot_robots(run: str | Path, path: str | Path, at: Sequence[int] | None = None, title: str = "",
+                reference: float | None = None) -> Path:
+    """Each robot's return (top) and mean episode length (bottom) at the iterations of `at`
+    (default the last), the robots in the order of their return at the last of them; a published
+    mean return, if given, as a dashed line."""
+    plt = pyplot()
+    tables = [per_robot(run, it) for it in (at or [None])]
+    order = sorted(tables[-1][1], key=lambda name: tables[-1][1][name])
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(11, 6), sharex=True)
+    x = np.arange(len(order))
+    for i, (row, returns, lengths) in enumerate(tables):
+        label = f"iteration {int(row['iteration'])} ({row['env_steps'] / 1e6:.1f} M env steps)"
+        ax1.plot(x, [returns[n] for n in order], "o", ms=3, color=f"C{i}", label=label)
+        ax2.plot(x, [lengths[n] for n in order], "o", ms=3, color=f"C{i}", label=label)
+    if reference is not None:
+        ax1.axhline(reference, color="k", ls="--", lw=1, label=f"published mean: {reference:g}")
+    ax1.set_ylabel("return (last 10 episodes)")
+    ax2.set_ylabel("episode length (last 10 episodes)")
+    ax2.set_xlabel(f"robots, by return at iteration {int(tables[-1][0]['iteration'])}")
+    for ax in (ax1, ax2):
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+    fig.suptitle(title or Path(run).name)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     p = argparse.ArgumentParser(prog="python -m mmjax.metrics", description="Plots of training runs.")
@@ -387,8 +466,15 @@ def main(argv: list[str] | None = None) -> int:
                       help="columns to draw (default: the reference's figure and the periodic evaluation)")
     many.add_argument("--endpoint", nargs=2, type=float, metavar=("STEPS", "RETURN"), default=None,
                       help="mark a published figure, e.g. 1e8 3550")
+    spread = sub.add_parser("robots", help="how a run's return spreads over its robots: a table (printed, and "
+                            "written beside the PNG as .md) and each robot's return and episode length")
+    spread.add_argument("out_dir")
+    spread.add_argument("--at", nargs="+", type=int, default=None, help="iterations (default the last)")
+    spread.add_argument("--out", default=None, help="PNG to write")
+    spread.add_argument("--title", default="")
+    spread.add_argument("--reference", type=float, default=None, help="a published mean return to draw, e.g. 3550")
     args = p.parse_args(argv)
-    runs = [args.out_dir] if args.command in ("plot", "sessions") else args.runs
+    runs = [args.out_dir] if args.command in ("plot", "sessions", "robots") else args.runs
     missing = [r for r in runs if not (Path(r) / "metrics.csv").is_file()]
     if missing:
         print(f"error: no metrics.csv in {', '.join(map(str, missing))}", file=sys.stderr)
@@ -402,6 +488,17 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
+        return 0
+    if args.command == "robots":
+        try:
+            table = robots_table(args.out_dir, args.at)
+            if args.out:
+                print(plot_robots(args.out_dir, args.out, args.at, args.title, args.reference))
+                print(write_text(Path(args.out).with_suffix(".md"), table + "\n"))
+        except (ValueError, OSError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        print(table)
         return 0
     try:
         table = comparison_table(args.runs, args.labels)

@@ -261,6 +261,41 @@ def test_comparison_table_reads_every_run_at_equal_env_steps(tmp_path):
     assert (tmp_path / "ab.md").read_text().splitlines()[-1] == "| b | 3 | - | 7.0 (200) | 1.00 | 600 |"
 
 
+def test_robots_table_spreads_the_return_over_robots(tmp_path, capsys):
+    """`robots`' table of a run: at each asked iteration the mean of the robots' returns (robot
+    d without an episode yet at iteration 1 is left out, and counted), the deciles by linear
+    interpolation, the lowest and highest, the robots at the time limit (episode length 10:
+    lengths >= 9.9) with their mean return, and those ending before step 5; an iteration the run
+    lacks, or a run without per-robot columns, is a one-line error; the figure and the table are
+    written."""
+    C.save_json(C.Config(env=C.EnvConfig(episode_length=10)), tmp_path / "config.json")
+    logger = MetricsLogger(tmp_path, tensorboard=False)
+    names = ["a", "b", "c", "d"]
+    at = {1: ([1.0, 2.0, 3.0, float("nan")], [10.0, 4.0, 6.0, float("nan")]),
+          2: ([8.0, 0.0, 4.0, 2.0], [10.0, 9.95, 3.0, 4.9])}
+    for it, (ret, length) in at.items():
+        logger.log({"iteration": it, "env_steps": 100 * it,
+                    **{f"return/{n}": v for n, v in zip(names, ret)}, **{f"length/{n}": v for n, v in zip(names, length)}})
+    logger.close()
+    from mmjax.metrics import main as metrics_main, robots_table
+
+    rows = robots_table(tmp_path, [1, 2]).splitlines()
+    assert "time limit (10 steps)" in rows[0] and "before step 5" in rows[0]
+    deciles = lambda v: " / ".join(f"{x:.0f}" for x in np.percentile(v, range(10, 100, 10)))  # noqa: E731
+    assert rows[2] == f"| 1 | 100 | 3 of 4 | 2.0 | {deciles([1, 2, 3])} | 1.0 | 3.0 | 1, 1.0 | 1 |"
+    assert rows[3] == f"| 2 | 200 | 4 of 4 | 3.5 | {deciles([8, 0, 4, 2])} | 0.0 | 8.0 | 2, 4.0 | 2 |"
+    assert robots_table(tmp_path) == "\n".join(rows[:2] + rows[3:])  # the last iteration by default
+    with pytest.raises(ValueError, match="no iteration 7 in metrics.csv \\(it holds 1-2\\)"):
+        robots_table(tmp_path, [7])
+    png = tmp_path / "spread.png"
+    assert metrics_main(["robots", str(tmp_path), "--at", "1", "2", "--out", str(png), "--reference", "5"]) == 0
+    assert png.stat().st_size > 0 and (tmp_path / "spread.md").read_text().splitlines()[-1] == rows[3]
+    (tmp_path / "none").mkdir()
+    (tmp_path / "none" / "metrics.csv").write_text("iteration,env_steps\n1,100\n")
+    assert metrics_main(["robots", str(tmp_path / "none")]) == 2
+    assert capsys.readouterr().err == f"error: {tmp_path / 'none'}: no per-robot returns in metrics.csv\n"
+
+
 def test_background_compile_returns_its_result_and_raises_its_error():
     """The loop's helper for the evaluation's compile: the result and its seconds, or the error
     raised in the waiting thread."""
