@@ -64,7 +64,8 @@
 # BRAX_BUDGET (brax, default 5242880: 64 iterations of the default preset, 16 Brax epochs of 4),
 # FT_RUN (ft1e8: the run folder, default /tmp/ft), FT_PACK (ft1e8: the pack it continues from,
 # default experiments/ft_1e8_run), ZS_OUT (zeroshot: its folder, default OUT/zero_shot), ZS_MIN
-# (zeroshot: stop after that many minutes, keeping the modes it finished; run again to go on).
+# (zeroshot: stop after that many minutes, keeping the modes and the batches of MAX_ENVS episodes
+# it finished; run again to go on).
 # Timed pieces take a file lock (MMJAX_BENCH_LOCK) so that concurrent benchmark processes compile
 # together but never time together.
 set -euo pipefail
@@ -236,8 +237,8 @@ for section in "${sections[@]}"; do
       run brax_plot $PY -m mmjax.metrics compare "$OUT/brax/metamorph/seed_0" "$OUT/brax/mlp/seed_0" \
         "$OUT/brax/brax_ppo/seed_0" --labels MetaMorph "mmjax MLP" "Brax PPO (MLP)" --out "$OUT/brax/brax_ppo_ft.png" ;;
     zeroshot)
-      # ZS_MIN: stop after that many minutes (a device call's limit); the modes done by then stay
-      # in ZS_OUT and are packed, and the same command goes on with the rest.
+      # ZS_MIN: stop after that many minutes (a device call's limit); the modes and batches done by
+      # then stay in ZS_OUT and are packed, and the same command goes on with the rest.
       limit=(); [[ -n "${ZS_MIN:-}" ]] && limit=(timeout "${ZS_MIN}m")
       status=0
       run zeroshot "${limit[@]}" $PY experiments/zero_shot.py --runs "$ZS_RUN" --labels MetaMorph --task ft \

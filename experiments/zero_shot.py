@@ -20,13 +20,16 @@ one group of bars per set, one bar per checkpoint (and mode, where there are two
 The tables are written again after every mode, so a run cut off (a device call's time limit)
 keeps what it finished; run the same command with the same OUT again and it reuses the rows of
 OUT/zero_shot.json that have the same checkpoint, task, trials, seed, episode length and
-``--limit``, evaluating only the rest (delete that file to evaluate everything again).
+``--limit``, evaluating only the rest (delete that file to evaluate everything again). Within a
+mode each batch of ``--max-envs`` episodes is kept in OUT/chunks until the mode is done, so a
+mode cut off goes on from its last finished batch with the same figures an uncut run gives.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -150,10 +153,12 @@ def main(argv=None) -> int:
 
     def run_modes(evaluator, pol, label, names_and_sizes, left):
         for mode in left:
-            res = evaluator(args.trials, args.seed, policy=pol, deterministic=mode == "deterministic")
+            chunks = out / "chunks" / f"{label}_{'_'.join(n for n, _ in names_and_sizes)}_{mode}"
+            res = evaluator(args.trials, args.seed, policy=pol, deterministic=mode == "deterministic", chunks_dir=chunks)
             for (name, _), part in zip(names_and_sizes, split_result(res, [n for _, n in names_and_sizes])):
                 record(label, name, mode, part)
             write_tables()  # after every mode: a run cut off keeps what it finished
+            shutil.rmtree(chunks, ignore_errors=True)
 
     if args.one_compile:
         for pol, label in zip(policies, labels):

@@ -82,7 +82,7 @@ class EvalResult:
     seed: int
     policy: str  # RUN@STEP
     episode_length: int
-    eval_s: float = math.nan  # device time of the episodes
+    eval_s: float = math.nan  # device time of the episodes run (not those read back from chunks_dir)
     compile_s: float = math.nan  # of the evaluator's program (once per env)
 
     @property
@@ -186,12 +186,31 @@ def make_eval_env(policy, robots, task: str | None = None, num_envs: int = 1, ep
 # --------------------------------------------------------------------------------------------
 
 
+def _stored_chunk(chunks_dir, c: int, settings: dict):
+    """(returns, lengths) of batch c kept in chunks_dir by an evaluation of the same settings, or None."""
+    path = Path(chunks_dir) / f"chunk_{c:05d}.json" if chunks_dir is not None else None
+    if path is None or not path.is_file():
+        return None
+    try:
+        kept = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None  # unreadable: run the batch again
+    if kept.get("settings") != settings:
+        return None
+    ret_dtype, len_dtype = kept["dtypes"]
+    return np.asarray(kept["returns"], ret_dtype), np.asarray(kept["lengths"], len_dtype)
+
+
 class Evaluator:
     """Evaluates a policy on an env's robots, R trials each, in batches of env.num_envs envs.
     One compile, reused by every call: other trials and seeds, other checkpoints of the same
     architecture (``policy=``; the parameters are arguments of the program) and either action
     mode (``deterministic=``, by default the constructor's: an argument of the program too, so a
-    protocol of mean and sampled actions compiles its episodes once)."""
+    protocol of mean and sampled actions compiles its episodes once).
+
+    ``chunks_dir=`` keeps each finished batch there, so that an evaluation cut off (a device
+    call's time limit) goes on where it stopped: a batch's episodes depend only on the settings
+    stored beside them and its index, so a batch read back is the one the evaluation would run."""
 
     def __init__(self, policy, env, deterministic: bool = True, device_lock=None):
         self.policy, self.env, self.deterministic = policy, env, deterministic
@@ -220,7 +239,7 @@ class Evaluator:
         return self.policy.spec == policy.spec and a.ppo.obs_clip == b.ppo.obs_clip and a.ppo.norm_eps == b.ppo.norm_eps
 
     def __call__(self, trials: int = DEFAULT_TRIALS, seed: int = 0, policy=None,
-                 deterministic: bool | None = None) -> EvalResult:
+                 deterministic: bool | None = None, chunks_dir: str | Path | None = None) -> EvalResult:
         policy = policy or self.policy
         deterministic = self.deterministic if deterministic is None else bool(deterministic)
         if not self.compatible(policy):
@@ -232,21 +251,32 @@ class Evaluator:
         chunks = -(-jobs.size // N)
         padded = np.concatenate([jobs, np.zeros(chunks * N - jobs.size, np.int32)])
         key = jax.random.key(seed)
-        t0 = time.perf_counter()
+        settings = dict(policy=policy.name, robots=[r.name for r in env.template.robots], task=env.task,
+                        episode_length=env.config.episode_length, num_envs=N, trials=trials, seed=seed,
+                        deterministic=deterministic)
+        t0 = None
         rets, lens = [], []
         for c in range(chunks):
+            stored = _stored_chunk(chunks_dir, c, settings)
+            if stored is not None:
+                rets.append(stored[0])
+                lens.append(stored[1])
+                continue
             args = ((policy.params, jnp.asarray(deterministic)), policy.obs_stats, jnp.asarray(padded[c * N:(c + 1) * N]),
                     jax.random.fold_in(key, c))
             run = self._compiled(*args)
-            if c == 0:
-                t0 = time.perf_counter()  # the compile is not evaluation time
+            t0 = t0 or time.perf_counter()  # the compile is not evaluation time
             with self._device_lock():
                 ret, length, done = jax.device_get(run(*args))
             if not np.all(done):  # every env reaches the time limit at the latest
                 raise RuntimeError("an evaluation episode did not end within the episode length")
             rets.append(ret)
             lens.append(length)
-        eval_s = time.perf_counter() - t0
+            if chunks_dir is not None:
+                write_json(Path(chunks_dir) / f"chunk_{c:05d}.json",
+                           dict(settings=settings, returns=ret.tolist(), lengths=length.tolist(),
+                                dtypes=[str(ret.dtype), str(length.dtype)]))
+        eval_s = time.perf_counter() - t0 if t0 else 0.0
         returns = np.concatenate(rets)[: jobs.size].reshape(K, trials)
         lengths = np.concatenate(lens)[: jobs.size].reshape(K, trials)
         return EvalResult(

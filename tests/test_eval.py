@@ -214,6 +214,34 @@ def test_evaluation_is_deterministic_and_pins_robots(evaluators):
 
 
 @pytest.mark.slow
+def test_evaluation_cut_off_goes_on_from_its_kept_batches(evaluators, tmp_path):
+    """``chunks_dir``: 2 robots x 3 trials on 4 envs are two batches, each kept as it ends; the
+    figures equal an evaluation without it. Run again, a kept batch is read back, not run (a
+    marked one comes back marked), a missing one is run as before; batches kept by another seed
+    are not used."""
+    evaluator = evaluators["noisy"][2]
+    full = evaluator(trials=3, seed=1)
+    kept = tmp_path / "chunks"
+    a = evaluator(trials=3, seed=1, chunks_dir=kept)
+    np.testing.assert_array_equal(a.returns, full.returns)
+    np.testing.assert_array_equal(a.lengths, full.lengths)
+    assert sorted(p.name for p in kept.iterdir()) == ["chunk_00000.json", "chunk_00001.json"]
+    first = json.loads((kept / "chunk_00000.json").read_text())
+    first["returns"] = [1234.5] * 4
+    (kept / "chunk_00000.json").write_text(json.dumps(first))
+    (kept / "chunk_00001.json").unlink()  # the batch a cut-off call did not finish
+    b = evaluator(trials=3, seed=1, chunks_dir=kept)
+    # jobs in order (robot, trial): batch 0 holds robot 0's three trials and robot 1's first
+    assert np.all(b.returns[0] == 1234.5) and b.returns[1, 0] == 1234.5
+    np.testing.assert_array_equal(b.returns[1, 1:], full.returns[1, 1:])
+    np.testing.assert_array_equal(b.lengths, full.lengths)
+    assert b.returns.dtype == full.returns.dtype and b.lengths.dtype == full.lengths.dtype
+    assert evaluator(trials=3, seed=1, chunks_dir=kept).eval_s == 0.0  # all read back
+    other = evaluator(trials=3, seed=2, chunks_dir=kept)
+    np.testing.assert_array_equal(other.returns, evaluator(trials=3, seed=2).returns)
+
+
+@pytest.mark.slow
 def test_reported_return_is_the_sum_of_the_first_episodes_raw_rewards(evaluators):
     """An evaluation episode's return is the sum of the env's raw rewards over that episode and
     its length the number of its steps: step by step in `rollout_trajectory` (every step's
@@ -275,6 +303,7 @@ def test_zero_shot_script_reports_both_modes(source_run, evaluators, tmp_path, c
     assert rows["stochastic"]["return_mean"] != rows["deterministic"]["return_mean"]
     assert {p.name for p in (out / "per_robot").iterdir()} == {"toy_hand_deterministic.csv", "toy_hand_stochastic.csv"}
     assert (out / "zero_shot.png").stat().st_size > 0 and (out / "zero_shot.csv").is_file()
+    assert not list((out / "chunks").rglob("*.json"))  # a finished mode's kept batches are removed
 
 
 def test_confidence_interval_is_over_robot_means():
