@@ -209,8 +209,10 @@ class Evaluator:
     protocol of mean and sampled actions compiles its episodes once).
 
     ``chunks_dir=`` keeps each finished batch there, so that an evaluation cut off (a device
-    call's time limit) goes on where it stopped: a batch's episodes depend only on the settings
-    stored beside them and its index, so a batch read back is the one the evaluation would run."""
+    call's time limit) goes on where it stopped. A batch is stored with the checkpoint's name,
+    the robots, task, episode length, batch size, trials, seed and action mode, and read back only
+    where all of them agree: its episodes are then the ones the evaluation would run (the env's
+    other settings come from the checkpoint; an env built with others needs its own folder)."""
 
     def __init__(self, policy, env, deterministic: bool = True, device_lock=None):
         self.policy, self.env, self.deterministic = policy, env, deterministic
