@@ -189,7 +189,7 @@ def main(argv=None) -> int:
     bars = labels if len(modes) == 1 else [f"{label} ({mode})" for label in labels for mode in modes]
     plotted = rows if len(modes) == 1 else [dict(r, label=f"{r['label']} ({r['mode']})") for r in rows]
     fig = plot_zero_shot(plotted, bars, list(sets), out / "zero_shot.png",
-                         f"zero-shot, {task}, {args.trials} trials per robot")
+                         f"zero-shot, {task}, {args.trials} trial{'s' if args.trials != 1 else ''} per robot")
     print(f"wrote {out / 'zero_shot.csv'} and {fig}")
     return 0
 
