@@ -186,10 +186,16 @@ def make_eval_env(policy, robots, task: str | None = None, num_envs: int = 1, ep
 # --------------------------------------------------------------------------------------------
 
 
+def _chunk_path(chunks_dir, c: int) -> Path:
+    return Path(chunks_dir) / f"chunk_{c:05d}.json"
+
+
 def _stored_chunk(chunks_dir, c: int, settings: dict):
     """(returns, lengths) of batch c kept in chunks_dir by an evaluation of the same settings, or None."""
-    path = Path(chunks_dir) / f"chunk_{c:05d}.json" if chunks_dir is not None else None
-    if path is None or not path.is_file():
+    if chunks_dir is None:
+        return None
+    path = _chunk_path(chunks_dir, c)
+    if not path.is_file():
         return None
     try:
         kept = json.loads(path.read_text())
@@ -275,7 +281,7 @@ class Evaluator:
             rets.append(ret)
             lens.append(length)
             if chunks_dir is not None:
-                write_json(Path(chunks_dir) / f"chunk_{c:05d}.json",
+                write_json(_chunk_path(chunks_dir, c),
                            dict(settings=settings, returns=ret.tolist(), lengths=length.tolist(),
                                 dtypes=[str(ret.dtype), str(length.dtype)]))
         eval_s = time.perf_counter() - t0 if t0 else 0.0

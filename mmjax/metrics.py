@@ -371,23 +371,23 @@ def sessions_table(run: str | Path) -> str:
     return "\n".join(lines)
 
 
-def per_robot(run: str | Path, iteration: int | None = None) -> tuple[dict[str, float], dict[str, float], dict[str, float]]:
-    """(the metrics row, return per robot, mean episode length per robot) of a run at an
-    iteration (default its last row): each robot's ``return/NAME`` and ``length/NAME`` columns,
-    the means of its last 10 episodes, NaN for a robot without one yet."""
+def per_robot(run: str | Path, at: Sequence[int] | None = None) -> list[tuple[dict[str, float], dict[str, float], dict[str, float]]]:
+    """For each iteration of `at` (default the run's last row): (the metrics row, return per robot,
+    mean episode length per robot), each robot's ``return/NAME`` and ``length/NAME`` columns, the
+    means of its last 10 episodes, NaN for a robot without one yet. Reads metrics.csv once."""
     header, rows = read_csv(Path(run) / "metrics.csv")
     names = [h.split("/", 1)[1] for h in header if h.startswith("return/")]
     if not rows or not names:
         raise ValueError(f"{run}: no per-robot returns in metrics.csv")
-    if iteration is None:
-        row = rows[-1]
-    else:
-        found = [r for r in rows if int(r["iteration"]) == iteration]
-        if not found:
+    by_iteration = {int(r["iteration"]): r for r in rows}  # the last row of an iteration
+    chosen = []
+    for iteration in at or [int(rows[-1]["iteration"])]:
+        if iteration not in by_iteration:
             raise ValueError(f"{run}: no iteration {iteration} in metrics.csv "
                              f"(it holds {int(rows[0]['iteration'])}-{int(rows[-1]['iteration'])})")
-        row = found[-1]
-    return row, {n: row[f"return/{n}"] for n in names}, {n: row.get(f"length/{n}", math.nan) for n in names}
+        row = by_iteration[iteration]
+        chosen.append((row, {n: row[f"return/{n}"] for n in names}, {n: row.get(f"length/{n}", math.nan) for n in names}))
+    return chosen
 
 
 DECILES = tuple(range(10, 100, 10))
@@ -399,7 +399,7 @@ def robots_table(run: str | Path, at: Sequence[int] | None = None) -> str:
     episode), the deciles, the lowest and highest robot, the robots whose episodes reach the time
     limit (mean length at least 99 % of the run's episode length) with their mean return, and the
     robots whose episodes end before half of it on average."""
-    tables = [per_robot(run, iteration) for iteration in (at or [None])]
+    tables = per_robot(run, at)
     limit = load_json(Path(run) / "config.json").env.episode_length
     lines = ["| iteration | env steps | robots with episodes | mean | deciles (10 % ... 90 %) | lowest | highest "
              f"| at the time limit ({limit} steps): robots, their mean | ending before step {limit // 2} |",
@@ -425,7 +425,7 @@ def plot_robots(run: str | Path, path: str | Path, at: Sequence[int] | None = No
     (default the last), the robots in the order of their return at the last of them; a published
     mean return, if given, as a dashed line."""
     plt = pyplot()
-    tables = [per_robot(run, it) for it in (at or [None])]
+    tables = per_robot(run, at)
     order = sorted(tables[-1][1], key=lambda name: tables[-1][1][name])
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(11, 6), sharex=True)
     x = np.arange(len(order))
