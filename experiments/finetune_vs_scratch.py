@@ -7,7 +7,10 @@ Two runs with the same configuration, made by `python -m mmjax.train`'s own pars
 flags after ``--`` plus ``--init-from SOURCE``: OUT/finetune starts from the source's
 checkpoint (`mmjax.finetune`), OUT/scratch is the same config without it (the source's
 architecture, fresh weights). A run folder that already exists is resumed (so the script can be
-re-run after an interruption, or with a larger ``--total-steps``).
+re-run after an interruption, or with a larger ``--total-steps``). ``--time-limit-min M`` bounds
+the two runs together: each is started with the minutes left, its trainer checkpoints and stops
+there, a run is not started with less than `mmjax.train.MIN_START_MIN` left, and running the
+script again goes on where it stopped (how the study fits device calls of a few minutes each).
 
 Then both learning curves (the reference's training figure, ``reference_mean_return``: per robot
 the mean of its last 10 episode returns, averaged over all robots, defined once every robot has
@@ -25,6 +28,7 @@ import dataclasses
 import json
 import math
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -104,16 +108,27 @@ def main(argv=None) -> int:
     p.add_argument("--level", type=float, default=None)
     p.add_argument("--fraction", type=float, default=0.8)
     p.add_argument("--plot-only", action="store_true", help="only redraw from existing runs")
+    p.add_argument("--time-limit-min", type=float, default=0.0,
+                   help="minutes for both runs together (each stops with a checkpoint; run the script again "
+                        "to go on); 0 = none")
     args = p.parse_args(ours)
+    deadline = time.monotonic() + 60.0 * args.time_limit_min
     out = Path(args.out)
     runs = {"finetune": out / "finetune", "scratch": out / "scratch"}
     if not args.plot_only:
         from mmjax import train
         from mmjax.config import FinetuneConfig
+        from mmjax.metrics import run_state
 
+        given = lambda flag: any(a == flag or a.startswith(flag + "=") for a in train_args)  # noqa: E731
         for flag in ("--out", "--resume", "--init-from", "--finetune.init-from"):
-            if flag in train_args:
+            if given(flag):
                 p.error(f"{flag} is set by this script")
+        # The trainer's session flags are not part of a run's config, so they would be dropped.
+        if given("--time-limit-min"):
+            p.error("give --time-limit-min before -- (it bounds both runs together)")
+        if given("--stop-after"):
+            p.error("--stop-after is not supported here: bound the runs with --total-steps or --time-limit-min")
         try:
             cfg = train.parse_args(["--init-from", args.source, *train_args]).config
         except train.ConfigError as e:
@@ -125,8 +140,24 @@ def main(argv=None) -> int:
         }
         for name, c in configs.items():
             c = dataclasses.replace(c, train=dataclasses.replace(c.train, out=str(runs[name])))
+            state = run_state(runs[name], c.ppo.num_iterations)
+            if state == "finished":
+                print(f"--- {name}: {runs[name]} finished", flush=True)
+                continue
+            left = (deadline - time.monotonic()) / 60.0 if args.time_limit_min > 0 else 0.0
+            if args.time_limit_min > 0 and left < train.MIN_START_MIN:
+                print(f"--- {name}: not started, {max(left, 0.0):.1f} min of the time limit left "
+                      "(run the script again to go on)", flush=True)
+                continue
             print(f"--- {name}: {runs[name]}", flush=True)
-            train.run(c, resume=(runs[name] / "config.json").exists())
+            train.run(c, resume=state == "partial", time_limit_min=left)
+    missing = [name for name, d in runs.items() if not (d / "metrics.csv").exists()]
+    if missing:
+        if args.plot_only:
+            print(f"error: no metrics.csv in {', '.join(str(runs[m]) for m in missing)}", file=sys.stderr)
+            return 2
+        print(f"no comparison yet: {' and '.join(missing)} not started (run the script again to go on)")
+        return 0
     result = compare(runs["scratch"], runs["finetune"], out, smooth_k=args.smooth, level=args.level,
                      fraction=args.fraction)
     print(json.dumps(result, indent=2))

@@ -28,6 +28,10 @@
 #   ft1e8        the 1e8-step run on flat terrain (issue 21), TIME_MIN minutes a call: continued from
 #                FT_RUN or from the pack kept in FT_PACK, then packed into OUT/ft_1e8_run
 #   baselines    MetaMorph vs MLP vs GNN vs NM (BASELINES) at an equal budget of BUDGET env steps
+#   ft2escape    the paper's transfer study on the 1e8 run's checkpoint (issue 21): fine-tuning it vs
+#                training from scratch on the escape task, ESC_BUDGET env steps each, ESC_MIN minutes a
+#                call (run again to go on), in ESC_OUT; its figure and curves (no checkpoints) packed
+#                into OUT/ft2escape.tgz
 #   zeroshot     the trained run on the test robots and the six variant kinds, into ZS_OUT; a call
 #                again with the same ZS_OUT goes on where a cut-off one stopped (per action mode).
 #                A ZS_OUT outside OUT (a device machine's /tmp, kept while it is warm) is also
@@ -65,7 +69,9 @@
 # FT_RUN (ft1e8: the run folder, default /tmp/ft), FT_PACK (ft1e8: the pack it continues from,
 # default experiments/ft_1e8_run), ZS_OUT (zeroshot: its folder, default OUT/zero_shot), ZS_MIN
 # (zeroshot: stop after that many minutes, keeping the modes and the batches of MAX_ENVS episodes
-# it finished; run again to go on).
+# it finished; run again to go on), ESC_ROBOTS (ft2escape: the robots, default ROBOTS), ESC_BUDGET
+# (ft2escape: env steps per run, default 5000000), ESC_MIN (ft2escape: minutes for one call, both
+# runs together; default 0 = no limit), ESC_OUT (ft2escape: its folder, default /tmp/ft2escape).
 # Timed pieces take a file lock (MMJAX_BENCH_LOCK) so that concurrent benchmark processes compile
 # together but never time together.
 set -euo pipefail
@@ -89,6 +95,10 @@ ZS_OUT=${ZS_OUT:-$OUT/zero_shot}
 FT_RUN=${FT_RUN:-/tmp/ft}
 FT_PACK=${FT_PACK:-experiments/ft_1e8_run}
 BRAX_BUDGET=${BRAX_BUDGET:-5242880}
+ESC_ROBOTS=${ESC_ROBOTS:-$ROBOTS}
+ESC_BUDGET=${ESC_BUDGET:-5000000}
+ESC_MIN=${ESC_MIN:-0}
+ESC_OUT=${ESC_OUT:-/tmp/ft2escape}
 export MMJAX_BENCH_LOCK=${MMJAX_BENCH_LOCK:-$OUT/.bench.lock}
 export XLA_PYTHON_CLIENT_PREALLOCATE=${XLA_PYTHON_CLIENT_PREALLOCATE:-false}
 PY=${PYTHON:-python}
@@ -101,6 +111,12 @@ run() {  # run NAME CMD...: echo the command, tee its output to OUT/NAME.log
   local name=$1; shift
   echo "== $name: $*" | tee "$OUT/$name.log"
   "$@" 2>&1 | tee -a "$OUT/$name.log"
+}
+
+ft_unpack() {  # ft_unpack NAME: the 1e8 run into FT_RUN from the pack FT_PACK, unless FT_RUN holds it
+  if [[ ! -f "$FT_RUN/config.json" && -f "$FT_PACK/manifest.json" ]]; then
+    run "$1" $PY -m mmjax.checkpoint unpack "$FT_PACK" "$FT_RUN"
+  fi
 }
 
 for section in "${sections[@]}"; do
@@ -213,9 +229,7 @@ for section in "${sections[@]}"; do
       # The 1e8-step run, TIME_MIN minutes a call: resumed from FT_RUN when that folder holds it (a
       # warm machine), else from the pack kept in the repository, else started; then packed into
       # OUT/ft_1e8_run (pieces of 15 MiB) to replace FT_PACK for the next machine.
-      if [[ ! -f "$FT_RUN/config.json" && -f "$FT_PACK/manifest.json" ]]; then
-        run ft1e8_unpack $PY -m mmjax.checkpoint unpack "$FT_PACK" "$FT_RUN"
-      fi
+      ft_unpack ft1e8_unpack
       if [[ -f "$FT_RUN/config.json" ]]; then
         run ft1e8 $PY -m mmjax.train --resume "$FT_RUN" --robots "$ROBOTS" --time-limit-min "$TIME_MIN" --progress False
       else
@@ -223,6 +237,14 @@ for section in "${sections[@]}"; do
           --checkpoint-every 10 --time-limit-min "$TIME_MIN" --progress False
       fi
       run ft1e8_pack $PY -m mmjax.checkpoint pack "$FT_RUN" "$OUT/ft_1e8_run" ;;
+    ft2escape)
+      # The source is the 1e8 run: FT_RUN when the machine holds it, else the pack in the repository.
+      ft_unpack ft2escape_unpack
+      # shellcheck disable=SC2086
+      run ft2escape $PY experiments/finetune_vs_scratch.py --source "$FT_RUN" --out "$ESC_OUT" \
+        --time-limit-min "$ESC_MIN" -- --task escape --robots "$ESC_ROBOTS" --total-steps "$ESC_BUDGET" \
+        --keep-checkpoints 1 --progress False $TRAIN_FLAGS
+      tar -C "$ESC_OUT" --exclude=checkpoints --exclude=tb -czf "$OUT/ft2escape.tgz" . ;;
     baselines)
       # shellcheck disable=SC2086
       run baselines $PY experiments/sweep_baselines.py --variants $BASELINES --seeds $SEEDS \

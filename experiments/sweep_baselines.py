@@ -38,7 +38,6 @@ from __future__ import annotations
 import argparse
 import concurrent.futures as cf
 import csv
-import json
 import math
 import subprocess
 import sys
@@ -55,35 +54,36 @@ if str(REPO) not in sys.path:  # runnable as a script from anywhere
 from mmjax.config import VARIANTS, load_json  # noqa: E402
 from mmjax.model import parameter_counts  # noqa: E402
 from mmjax.policy import model_spec  # noqa: E402
-from mmjax.metrics import latest_evaluation, read_csv, reference_column, table_cell  # noqa: E402
-
-
-# With a sweep time limit, a run is not started with fewer minutes left: it would spend them compiling.
-MIN_START_MIN = 1.0
+from mmjax.metrics import latest_evaluation, read_csv, reference_column, run_state, table_cell  # noqa: E402
+from mmjax import train  # noqa: E402
 
 
 def run_dir(out: Path, variant: str, seed: int) -> Path:
     return out / variant / f"seed_{seed}"
 
 
-def run_state(path: Path) -> str:
-    """'new', 'finished' or 'partial' (has a config.json but did not finish)."""
-    if not (path / "config.json").exists():
-        return "new"
-    summary = path / "summary.json"
-    sessions = json.loads(summary.read_text()) if summary.exists() else []
-    return "finished" if sessions and sessions[-1].get("finished") else "partial"
-
-
 def train_args(common: list[str], variant: str, seed: int, out: Path) -> list[str]:
     return [*common, *VARIANTS[variant], "--seed", str(seed), "--out", str(out)]
+
+
+BUDGET_FLAGS = ("--total-steps", "--ppo.total-env-steps")
+
+
+def resume_args(common: list[str], path: Path) -> list[str]:
+    """`--resume PATH`, with the sweep's budget flag when one is given after ``--`` (a larger
+    budget goes on with a finished run; without one a run keeps its own)."""
+    budget: list[str] = []
+    for i, a in enumerate(common):
+        if a in BUDGET_FLAGS and i + 1 < len(common):
+            budget = [a, common[i + 1]]
+        elif a.startswith(tuple(f + "=" for f in BUDGET_FLAGS)):
+            budget = [a]
+    return ["--resume", str(path), *budget]
 
 
 def launch(args: list[str], in_subprocess: bool) -> int:
     if in_subprocess:
         return subprocess.call([sys.executable, "-m", "mmjax.train", *args], cwd=REPO)
-    from mmjax import train
-
     return train.main(args)
 
 
@@ -97,7 +97,7 @@ def run_sweep(variants: list[str], seeds: list[int], out: Path, common: list[str
 
     time_limit_min > 0 bounds the whole sweep: each run is started with the minutes left (its
     trainer checkpoints and stops there), a run is not started with less than
-    `MIN_START_MIN` left, and calling the sweep again resumes where it stopped. This is how a
+    `mmjax.train.MIN_START_MIN` left, and calling the sweep again resumes where it stopped. This is how a
     sweep longer than one job (a device call, a queue slot) is run in pieces."""
     deadline = time.monotonic() + 60.0 * time_limit_min
     unknown = [v for v in variants if v not in VARIANTS]
@@ -111,11 +111,17 @@ def run_sweep(variants: list[str], seeds: list[int], out: Path, common: list[str
         for seed in seeds:
             path = run_dir(out, variant, seed)
             folders.append(path)
-            state = run_state(path)
+            resume = resume_args(common, path)
+            try:
+                iterations = (train.parse_args(resume).config.ppo.num_iterations
+                              if (path / "config.json").exists() else None)
+            except train.ConfigError as e:
+                raise SystemExit(f"[sweep] {variant} seed {seed}: {e}") from None
+            state = run_state(path, iterations)
             if state == "finished":
                 log(f"[sweep] {variant} seed {seed}: finished, skipped")
                 continue
-            args = ["--resume", str(path)] if state == "partial" else train_args(common, variant, seed, path)
+            args = resume if state == "partial" else train_args(common, variant, seed, path)
             log(f"[sweep] {variant} seed {seed}: python -m mmjax.train {' '.join(args)}")
             todo.append((variant, seed, path, args))
 
@@ -124,7 +130,7 @@ def run_sweep(variants: list[str], seeds: list[int], out: Path, common: list[str
         if time_limit_min <= 0:
             return args
         left = (deadline - time.monotonic()) / 60.0
-        if left < MIN_START_MIN:
+        if left < train.MIN_START_MIN:
             log(f"[sweep] {variant} seed {seed}: not started, {max(left, 0):.1f} min of the time limit left "
                 "(run the sweep again to go on)")
             return None

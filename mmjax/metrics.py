@@ -345,6 +345,22 @@ def comparison_table(runs: Sequence[str | Path], labels: Sequence[str] | None = 
     return "\n".join(lines)
 
 
+def run_state(run: str | Path, iterations: int | None = None) -> str:
+    """'new' (no config.json), 'finished' (its last session reached the run's last iteration, or
+    with `iterations`, that many: a larger budget makes a finished run partial again) or
+    'partial' (started, not finished: `--resume` goes on with it)."""
+    run = Path(run)
+    if not (run / "config.json").exists():
+        return "new"
+    summary = run / "summary.json"
+    sessions = json.loads(summary.read_text()) if summary.exists() else []
+    if not sessions:
+        return "partial"
+    last = sessions[-1]
+    done = last["iterations"][1] >= iterations if iterations is not None else last.get("finished")
+    return "finished" if done else "partial"
+
+
 def sessions_table(run: str | Path) -> str:
     """A Markdown table of a run's sessions, one row per entry of OUT/summary.json (a first
     session and each --resume): iterations and env steps at its end, the device, its compile
@@ -393,13 +409,14 @@ def per_robot(run: str | Path, at: Sequence[int] | None = None) -> list[tuple[di
 DECILES = tuple(range(10, 100, 10))
 
 
-def robots_table(run: str | Path, at: Sequence[int] | None = None) -> str:
+def robots_table(run: str | Path, at: Sequence[int] | None = None, tables: list | None = None) -> str:
     """A Markdown table of how a run's return spreads over its robots, one row per iteration of
     `at` (default the last): the mean over robots (the reference's figure, once every robot has an
     episode), the deciles, the lowest and highest robot, the robots whose episodes reach the time
     limit (mean length at least 99 % of the run's episode length) with their mean return, and the
-    robots whose episodes end before half of it on average."""
-    tables = per_robot(run, at)
+    robots whose episodes end before half of it on average. `tables`: `per_robot(run, at)` when
+    the caller has it already."""
+    tables = per_robot(run, at) if tables is None else tables
     limit = load_json(Path(run) / "config.json").env.episode_length
     lines = ["| iteration | env steps | robots with episodes | mean | deciles (10 % ... 90 %) | lowest | highest "
              f"| at the time limit ({limit} steps): robots, their mean | ending before step {limit // 2} |",
@@ -420,12 +437,12 @@ def robots_table(run: str | Path, at: Sequence[int] | None = None) -> str:
 
 
 def plot_robots(run: str | Path, path: str | Path, at: Sequence[int] | None = None, title: str = "",
-                reference: float | None = None) -> Path:
+                reference: float | None = None, tables: list | None = None) -> Path:
     """Each robot's return (top) and mean episode length (bottom) at the iterations of `at`
     (default the last), the robots in the order of their return at the last of them; a published
-    mean return, if given, as a dashed line."""
+    mean return, if given, as a dashed line. `tables` as in `robots_table`."""
     plt = pyplot()
-    tables = per_robot(run, at)
+    tables = per_robot(run, at) if tables is None else tables
     order = sorted(tables[-1][1], key=lambda name: tables[-1][1][name])
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(11, 6), sharex=True)
     x = np.arange(len(order))
@@ -491,9 +508,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.command == "robots":
         try:
-            table = robots_table(args.out_dir, args.at)
+            tables = per_robot(args.out_dir, args.at)
+            table = robots_table(args.out_dir, tables=tables)
             if args.out:
-                print(plot_robots(args.out_dir, args.out, args.at, args.title, args.reference))
+                print(plot_robots(args.out_dir, args.out, title=args.title, reference=args.reference, tables=tables))
                 print(write_text(Path(args.out).with_suffix(".md"), table + "\n"))
         except (ValueError, OSError) as e:
             print(f"error: {e}", file=sys.stderr)

@@ -96,6 +96,10 @@ from mmjax.run import Run, RunError, build_run, device_layout
 
 PresetName = Literal["auto", "default", "reference", "paper", "smoke"]
 
+# A run started under a time limit it shares with other runs (a sweep, a fine-tuning study) is
+# not started with fewer minutes left: it would spend them compiling.
+MIN_START_MIN = 1.0
+
 # Fields that may differ from the saved config on --resume (they do not change what is computed
 # per iteration; total_env_steps changes the length of the cosine schedule from then on).
 RESUME_MUTABLE = {

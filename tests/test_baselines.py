@@ -362,15 +362,16 @@ def test_variant_trains_on_the_toy_task(tmp_path, flags):
 def test_sweep_trains_variants_over_seeds_and_reports(tmp_path):
     """The sweep script on the toy task: the MLP over 2 seeds and the GNN over 1 (3 runs, the GNN
     through the parallel path: its own process and log), the figure and the tables; calling it
-    again skips the finished runs. Under a time limit an unfinished run is resumed with the
-    minutes left, and none is started with fewer than MIN_START_MIN left."""
+    again skips the finished runs, and with a larger --total-steps goes on with them. Under a time
+    limit an unfinished run is resumed with the minutes left, and none is started with fewer than
+    MIN_START_MIN left."""
     sweep = load_script("sweep_baselines")
     out = tmp_path / "sweep"
     common = tiny_args()
     assert sweep.main(["--variants", "mlp", "--seeds", "0", "--out", str(out), "--", *common, "--stop-after", "1"]) == 0
     assert sweep.run_state(out / "mlp" / "seed_0") == "partial"
     logs = []
-    sweep.run_sweep(["mlp"], [0, 1], out, common, log=logs.append, time_limit_min=0.5 * sweep.MIN_START_MIN)
+    sweep.run_sweep(["mlp"], [0, 1], out, common, log=logs.append, time_limit_min=0.5 * sweep.train.MIN_START_MIN)
     assert sum("not started" in line for line in logs) == 2
     assert sweep.run_state(out / "mlp" / "seed_0") == "partial" and sweep.run_state(out / "mlp" / "seed_1") == "new"
     assert sweep.main(["--variants", "mlp", "--seeds", "0", "1", "--time-limit-min", "10", "--out", str(out),
@@ -394,6 +395,11 @@ def test_sweep_trains_variants_over_seeds_and_reports(tmp_path):
     logs = []
     sweep.run_sweep(["mlp"], [0], out, common, log=logs.append)
     assert logs == ["[sweep] mlp seed 0: finished, skipped"]
+    larger = tiny_args(iterations=3)
+    assert sweep.resume_args(larger, out / "mlp" / "seed_0")[-2:] == ["--total-steps", "96"]
+    sweep.run_sweep(["mlp"], [0], out, larger, log=lambda *_: None)
+    _, rows = read_csv(out / "mlp" / "seed_0" / "metrics.csv")
+    assert [r["iteration"] for r in rows] == [1, 2, 3]  # the finished run went on to the larger budget
 
 
 def test_sweep_final_return_and_bands():

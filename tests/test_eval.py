@@ -17,6 +17,7 @@ import functools
 import io
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -399,6 +400,49 @@ def test_finetune_freezes_and_adds_a_heightmap_encoder(source_run, frozen_run, t
     bad = toy_args(tmp_path / "bad") + ["--init-from", str(source_run), "--finetune.trainable", "no_such_layer"]
     assert train.main(bad) == 2
     assert "'no_such_layer' matches no parameter" in capsys.readouterr().err
+
+
+def test_finetune_vs_scratch_bounds_both_runs_together_and_skips_finished_ones(source_run, tmp_path, monkeypatch,
+                                                                             capsys):
+    """experiments/finetune_vs_scratch.py: the trainer's session flags after ``--`` (not part of a
+    run's config, so they would be dropped) are refused; ``--time-limit-min`` starts each run with
+    the minutes left and none with less than one; a finished run is not trained again unless a
+    larger --total-steps makes it partial again; the comparison waits until both runs have
+    metrics. The training itself is `mmjax.train.run`, recorded here; the fine-tuning tests above
+    train for real."""
+    script = load_script("finetune_vs_scratch")
+    flags = toy_args(tmp_path / "unused")
+    del flags[flags.index("--out"):flags.index("--out") + 2]
+    source = ["--source", str(source_run)]
+    for bad, message in ((["--time-limit-min", "5"], "give --time-limit-min before --"),
+                         (["--time-limit-min=5"], "give --time-limit-min before --"),
+                         (["--stop-after", "1"], "--stop-after is not supported here")):
+        with pytest.raises(SystemExit) as stop:
+            script.main([*source, "--out", str(tmp_path / "bad"), "--", *flags, *bad])
+        assert stop.value.code == 2 and message in capsys.readouterr().err
+    calls = []
+    monkeypatch.setattr(train, "run", lambda cfg, *, resume=False, time_limit_min=0.0: calls.append(
+        (Path(cfg.train.out).name, resume, time_limit_min, cfg.finetune.init_from)))
+    assert script.main([*source, "--out", str(tmp_path / "new"), "--time-limit-min", "30", "--", *flags]) == 0
+    (ft, ft_resume, ft_min, ft_from), (sc, sc_resume, sc_min, sc_from) = calls
+    assert (ft, sc, ft_resume, sc_resume, ft_from, sc_from) == ("finetune", "scratch", False, False, str(source_run), "")
+    assert 29.0 < sc_min <= ft_min <= 30.0, (ft_min, sc_min)
+    assert "no comparison yet: finetune and scratch not started" in capsys.readouterr().out
+    calls.clear()
+    assert script.main([*source, "--out", str(tmp_path / "late"), "--time-limit-min", "0.5", "--", *flags]) == 0
+    assert calls == [] and capsys.readouterr().out.count(" min of the time limit left (run the script again") == 2
+    done = tmp_path / "done"
+    for name in ("finetune", "scratch"):  # the source run is a finished run
+        shutil.copytree(source_run, done / name)
+    assert script.main([*source, "--out", str(done), "--time-limit-min", "30", "--", *flags]) == 0
+    printed = capsys.readouterr().out
+    assert calls == [] and printed.count(" finished\n") == 2, printed
+    final = json.loads((done / "finetune_vs_scratch.json").read_text())["final"]
+    assert final["scratch"] == pytest.approx(final["fine-tune"])
+    longer = [*flags[:flags.index("--total-steps") + 1], "128", *flags[flags.index("--total-steps") + 2:]]
+    assert script.main([*source, "--out", str(done), "--", *longer]) == 0  # a larger budget goes on with both
+    assert [(name, resume, minutes) for name, resume, minutes, _ in calls] == [("finetune", True, 0.0),
+                                                                                ("scratch", True, 0.0)]
 
 
 # ----------------------------------------------------------------------------- analysis, rendering
