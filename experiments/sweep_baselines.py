@@ -19,8 +19,9 @@ variants share one configuration except their own flags and are trained by the s
 (variant, seed) is ``python -m mmjax.train <common flags> <variant flags> --seed S --out
 OUT/VARIANT/seed_S``, in this process or, with ``--subprocess``, in a fresh one each (GPU
 memory is freed between runs). A finished run is skipped and an unfinished one resumed, so a
-sweep can simply be started again after an interruption; ``--time-limit-min`` bounds one call
-of it, resumed runs included.
+sweep can simply be started again after an interruption; a larger ``--total-steps`` after
+``--`` goes on with finished runs to the new budget; ``--time-limit-min`` bounds one call of
+it, resumed runs included.
 
 Outputs in OUT: ``baselines.png`` (the figure), ``final_returns.md`` (one row per variant:
 mean +- std over seeds of the final return, the seeds' values, their last periodic evaluation,
