@@ -27,6 +27,9 @@
 #   train        the default training run on the robots, TIME_MIN minutes
 #   ft1e8        the 1e8-step run on flat terrain (issue 21), TIME_MIN minutes a call: continued from
 #                FT_RUN or from the pack kept in FT_PACK, then packed into OUT/ft_1e8_run
+#   vt1e8, obstacles1e8  the same run on variable terrain / obstacles: continued from /tmp/vt
+#                (/tmp/obstacles) or from the pack experiments/vt_1e8_run (obstacles_1e8_run)
+#                when one is kept, else started; packed into OUT/vt_1e8_run (obstacles_1e8_run)
 #   baselines    MetaMorph vs MLP vs GNN vs NM (BASELINES) at an equal budget of BUDGET env steps
 #   ft2escape    the paper's transfer study on the 1e8 run's checkpoint (issue 21): fine-tuning it vs
 #                training from scratch on the escape task, ESC_BUDGET env steps each, ESC_MIN minutes a
@@ -113,10 +116,26 @@ run() {  # run NAME CMD...: echo the command, tee its output to OUT/NAME.log
   "$@" 2>&1 | tee -a "$OUT/$name.log"
 }
 
-ft_unpack() {  # ft_unpack NAME: the 1e8 run into FT_RUN from the pack FT_PACK, unless FT_RUN holds it
-  if [[ ! -f "$FT_RUN/config.json" && -f "$FT_PACK/manifest.json" ]]; then
-    run "$1" $PY -m mmjax.checkpoint unpack "$FT_PACK" "$FT_RUN"
+unpack_run() {  # unpack_run NAME RUN PACK: the run into RUN from the pack PACK, unless RUN holds it
+  if [[ ! -f "$2/config.json" && -f "$3/manifest.json" ]]; then
+    run "$1" $PY -m mmjax.checkpoint unpack "$3" "$2"
   fi
+}
+
+long_run() {  # long_run NAME TASK RUN PACK: the default preset's 1e8-step run on TASK, TIME_MIN
+  # minutes a call: resumed from RUN when that folder holds it (a warm machine), else from the pack
+  # PACK kept in the repository, else started; then packed (pieces of 15 MiB) into the folder of
+  # OUT named as PACK is, to replace PACK for the next machine.
+  local name=$1 task=$2 dir=$3 pack=$4
+  unpack_run "${name}_unpack" "$dir" "$pack"
+  if [[ -f "$dir/config.json" ]]; then
+    run "$name" $PY -m mmjax.train --resume "$dir" --robots "$ROBOTS" --time-limit-min "$TIME_MIN" --progress False
+  else
+    # shellcheck disable=SC2086
+    run "$name" $PY -m mmjax.train --preset default --task "$task" --robots "$ROBOTS" --out "$dir" \
+      --keep-checkpoints 1 --checkpoint-every 10 --time-limit-min "$TIME_MIN" --progress False $TRAIN_FLAGS
+  fi
+  run "${name}_pack" $PY -m mmjax.checkpoint pack "$dir" "$OUT/${pack##*/}"
 }
 
 for section in "${sections[@]}"; do
@@ -225,21 +244,12 @@ for section in "${sections[@]}"; do
       # shellcheck disable=SC2086
       run train $PY -m mmjax.train --robots "$ROBOTS" --out "$OUT/train_ft" --time-limit-min "$TIME_MIN" \
         --keep-checkpoints 1 $TRAIN_FLAGS ;;
-    ft1e8)
-      # The 1e8-step run, TIME_MIN minutes a call: resumed from FT_RUN when that folder holds it (a
-      # warm machine), else from the pack kept in the repository, else started; then packed into
-      # OUT/ft_1e8_run (pieces of 15 MiB) to replace FT_PACK for the next machine.
-      ft_unpack ft1e8_unpack
-      if [[ -f "$FT_RUN/config.json" ]]; then
-        run ft1e8 $PY -m mmjax.train --resume "$FT_RUN" --robots "$ROBOTS" --time-limit-min "$TIME_MIN" --progress False
-      else
-        run ft1e8 $PY -m mmjax.train --preset default --robots "$ROBOTS" --out "$FT_RUN" --keep-checkpoints 1 \
-          --checkpoint-every 10 --time-limit-min "$TIME_MIN" --progress False
-      fi
-      run ft1e8_pack $PY -m mmjax.checkpoint pack "$FT_RUN" "$OUT/ft_1e8_run" ;;
+    ft1e8) long_run ft1e8 ft "$FT_RUN" "$FT_PACK" ;;
+    vt1e8) long_run vt1e8 vt /tmp/vt experiments/vt_1e8_run ;;
+    obstacles1e8) long_run obstacles1e8 obstacles /tmp/obstacles experiments/obstacles_1e8_run ;;
     ft2escape)
       # The source is the 1e8 run: FT_RUN when the machine holds it, else the pack in the repository.
-      ft_unpack ft2escape_unpack
+      unpack_run ft2escape_unpack "$FT_RUN" "$FT_PACK"
       # shellcheck disable=SC2086
       run ft2escape $PY experiments/finetune_vs_scratch.py --source "$FT_RUN" --out "$ESC_OUT" \
         --time-limit-min "$ESC_MIN" -- --task escape --robots "$ESC_ROBOTS" --total-steps "$ESC_BUDGET" \
