@@ -112,7 +112,7 @@ def main(argv=None) -> int:
                    help="minutes for both runs together (each stops with a checkpoint; run the script again "
                         "to go on); 0 = none")
     args = p.parse_args(ours)
-    deadline = time.monotonic() + 60.0 * args.time_limit_min
+    deadline = time.monotonic() + 60.0 * args.time_limit_min if args.time_limit_min > 0 else None
     out = Path(args.out)
     runs = {"finetune": out / "finetune", "scratch": out / "scratch"}
     if not args.plot_only:
@@ -144,8 +144,8 @@ def main(argv=None) -> int:
             if state == "finished":
                 print(f"--- {name}: {runs[name]} finished", flush=True)
                 continue
-            left = (deadline - time.monotonic()) / 60.0 if args.time_limit_min > 0 else 0.0
-            if args.time_limit_min > 0 and left < train.MIN_START_MIN:
+            left, start = train.minutes_left(deadline)
+            if not start:
                 print(f"--- {name}: not started, {max(left, 0.0):.1f} min of the time limit left "
                       "(run the script again to go on)", flush=True)
                 continue

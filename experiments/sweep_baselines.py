@@ -100,7 +100,7 @@ def run_sweep(variants: list[str], seeds: list[int], out: Path, common: list[str
     trainer checkpoints and stops there), a run is not started with less than
     `mmjax.train.MIN_START_MIN` left, and calling the sweep again resumes where it stopped. This is how a
     sweep longer than one job (a device call, a queue slot) is run in pieces."""
-    deadline = time.monotonic() + 60.0 * time_limit_min
+    deadline = time.monotonic() + 60.0 * time_limit_min if time_limit_min > 0 else None
     unknown = [v for v in variants if v not in VARIANTS]
     if unknown:
         raise SystemExit(f"unknown variants {unknown}; choose from {', '.join(VARIANTS)}")
@@ -128,14 +128,12 @@ def run_sweep(variants: list[str], seeds: list[int], out: Path, common: list[str
 
     def timed(variant, seed, args):
         """args with the minutes left, or None when too few are left to start the run."""
-        if time_limit_min <= 0:
-            return args
-        left = (deadline - time.monotonic()) / 60.0
-        if left < train.MIN_START_MIN:
+        left, start = train.minutes_left(deadline)
+        if not start:
             log(f"[sweep] {variant} seed {seed}: not started, {max(left, 0):.1f} min of the time limit left "
                 "(run the sweep again to go on)")
             return None
-        return [*args, "--time-limit-min", f"{left:.2f}"]
+        return [*args, "--time-limit-min", f"{left:.2f}"] if deadline is not None else args
 
     if parallel == 1:
         for variant, seed, _, args in todo:

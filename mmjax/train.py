@@ -100,6 +100,16 @@ PresetName = Literal["auto", "default", "reference", "paper", "smoke"]
 # not started with fewer minutes left: it would spend them compiling.
 MIN_START_MIN = 1.0
 
+
+def minutes_left(deadline: float | None) -> tuple[float, bool]:
+    """Under a time limit shared by several runs (`deadline`, a `time.monotonic()` value; None =
+    no limit): the minutes to start the next run with (0.0 when there is no limit, the trainer's
+    "none") and whether to start it at all (not with fewer than `MIN_START_MIN` left)."""
+    if deadline is None:
+        return 0.0, True
+    left = (deadline - time.monotonic()) / 60.0
+    return left, left >= MIN_START_MIN
+
 # Fields that may differ from the saved config on --resume (they do not change what is computed
 # per iteration; total_env_steps changes the length of the cosine schedule from then on).
 RESUME_MUTABLE = {
