@@ -277,7 +277,7 @@ def plot(results: dict, out: Path, title: str = "") -> Path:
             warnings.simplefilter("ignore", RuntimeWarning)
             mean = np.nanmean(r["curves"], axis=0)
             std = np.nanstd(r["curves"], axis=0)
-        line, = ax.plot(r["steps"], mean, label=f"{variant} ({len(r['seeds'])} seeds)")
+        line, = ax.plot(r["steps"], mean, label=f"{variant} ({len(r['seeds'])} seed{'s' if len(r['seeds']) != 1 else ''})")
         ax.fill_between(r["steps"], mean - std, mean + std, color=line.get_color(), alpha=0.2, linewidth=0)
     ax.set_xlabel("env steps")
     read = sorted({c for r in results.values() for c in r["columns"]})
