@@ -216,9 +216,9 @@ def test_device_put_replicated_stand_in_matches_jax():
     devices = jax.local_devices()
     mine = script.device_put_replicated(tree, devices)
     wanted = [np.stack([np.asarray(x)] * len(devices)) for x in jax.tree.leaves(tree)]
-    if hasattr(jax, "device_put_replicated"):  # JAX < 0.11: the original, to compare with
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", DeprecationWarning)
+    with warnings.catch_warnings():  # JAX < 0.11 warns already on the attribute's lookup
+        warnings.simplefilter("ignore", DeprecationWarning)
+        if hasattr(jax, "device_put_replicated"):  # JAX < 0.11: the original, to compare with
             wanted = jax.tree.leaves(jax.device_put_replicated(tree, devices))
     for x, y in zip(jax.tree.leaves(mine), wanted, strict=True):
         assert x.shape == y.shape and x.dtype == y.dtype and (np.asarray(x) == np.asarray(y)).all()
