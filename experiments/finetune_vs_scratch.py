@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import math
 import sys
@@ -120,7 +121,7 @@ def main(argv=None) -> int:
         from mmjax.config import FinetuneConfig
         from mmjax.metrics import run_state
 
-        given = lambda flag: any(a == flag or a.startswith(flag + "=") for a in train_args)  # noqa: E731
+        given = functools.partial(train.flag_given, train_args)
         for flag in ("--out", "--resume", "--init-from", "--finetune.init-from"):
             if given(flag):
                 p.error(f"{flag} is set by this script")

@@ -39,6 +39,7 @@ from __future__ import annotations
 import argparse
 import concurrent.futures as cf
 import csv
+import functools
 import math
 import subprocess
 import sys
@@ -331,9 +332,7 @@ def main(argv: list[str] | None = None) -> int:
                              "run the sweep again to resume); 0 = none")
     args = parser.parse_args(argv)
     out = Path(args.out)
-    def given(flag: str) -> bool:
-        return any(a == flag or a.startswith(flag + "=") for a in common)
-
+    given = functools.partial(train.flag_given, common)
     if given("--out") or given("--seed"):
         parser.error("--out and --seed are set per run by the sweep; do not give them after --")
     if given("--time-limit-min"):

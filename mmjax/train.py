@@ -168,6 +168,11 @@ def for_task(cfg: Config, task: str) -> Config:
     return dataclasses.replace(cfg, model=model, train=dataclasses.replace(cfg.train, task=task))
 
 
+def flag_given(argv: list[str], flag: str) -> bool:
+    """Whether `flag` is in `argv`, as `--flag value` or `--flag=value`."""
+    return any(a == flag or a.startswith(flag + "=") for a in argv)
+
+
 def _pre_parse(argv: list[str]) -> tuple[str, str, str | None, str]:
     """--preset, --resume, --task and --init-from, which decide the defaults the full parse
     starts from."""
@@ -197,7 +202,7 @@ def parse_args(argv: list[str]) -> Cli:
     if preset not in ("auto", *PRESETS):
         raise ConfigError(f"--preset {preset!r}: choose one of auto, {', '.join(PRESETS)}")
     if resume:
-        if any(a == "--preset" or a.startswith("--preset=") for a in argv):
+        if flag_given(argv, "--preset"):
             raise ConfigError("--resume continues a run with its saved config.json; --preset cannot be given")
         saved_path = Path(resume) / "config.json"
         if not saved_path.exists():
