@@ -33,8 +33,8 @@
 #   baselines    MetaMorph vs MLP vs GNN vs NM (BASELINES) at an equal budget of BUDGET env steps
 #   ft2escape    the paper's transfer study on the 1e8 run's checkpoint (issue 21): fine-tuning it vs
 #                training from scratch on the escape task, ESC_BUDGET env steps each, ESC_MIN minutes a
-#                call (run again to go on), in ESC_OUT; its figure and curves (no checkpoints) packed
-#                into OUT/ft2escape.tgz
+#                call (run again to go on), in ESC_OUT, after unpacking into it the finished runs
+#                kept in ESC_RUNS; its figure and curves (no checkpoints) packed into OUT/ft2escape.tgz
 #   zeroshot     the trained run on the test robots and the six variant kinds, into ZS_OUT; a call
 #                again with the same ZS_OUT goes on where a cut-off one stopped (per action mode).
 #                A ZS_OUT outside OUT (a device machine's /tmp, kept while it is warm) is also
@@ -73,8 +73,11 @@
 # default experiments/ft_1e8_run), ZS_OUT (zeroshot: its folder, default OUT/zero_shot), ZS_MIN
 # (zeroshot: stop after that many minutes, keeping the modes and the batches of MAX_ENVS episodes
 # it finished; run again to go on), ESC_ROBOTS (ft2escape: the robots, default ROBOTS), ESC_BUDGET
-# (ft2escape: env steps per run, default 5000000), ESC_MIN (ft2escape: minutes for one call, both
-# runs together; default 0 = no limit), ESC_OUT (ft2escape: its folder, default /tmp/ft2escape).
+# (ft2escape: env steps per run, default 4000000), ESC_MIN (ft2escape: minutes for one call, both
+# runs together; default 0 = no limit), ESC_OUT (ft2escape: its folder, default /tmp/ft2escape),
+# ESC_RUNS (ft2escape: a .tgz of runs of the study that finished on an earlier machine, at the default
+# ESC_BUDGET, unpacked into ESC_OUT where it lacks them, so only the rest is trained; default
+# experiments/ft2escape/runs.tgz, '' for none).
 # Timed pieces take a file lock (MMJAX_BENCH_LOCK) so that concurrent benchmark processes compile
 # together but never time together.
 set -euo pipefail
@@ -99,9 +102,10 @@ FT_RUN=${FT_RUN:-/tmp/ft}
 FT_PACK=${FT_PACK:-experiments/ft_1e8_run}
 BRAX_BUDGET=${BRAX_BUDGET:-5242880}
 ESC_ROBOTS=${ESC_ROBOTS:-$ROBOTS}
-ESC_BUDGET=${ESC_BUDGET:-5000000}
+ESC_BUDGET=${ESC_BUDGET:-4000000}
 ESC_MIN=${ESC_MIN:-0}
 ESC_OUT=${ESC_OUT:-/tmp/ft2escape}
+ESC_RUNS=${ESC_RUNS-experiments/ft2escape/runs.tgz}
 export MMJAX_BENCH_LOCK=${MMJAX_BENCH_LOCK:-$OUT/.bench.lock}
 export XLA_PYTHON_CLIENT_PREALLOCATE=${XLA_PYTHON_CLIENT_PREALLOCATE:-false}
 PY=${PYTHON:-python}
@@ -250,6 +254,11 @@ for section in "${sections[@]}"; do
     ft2escape)
       # The source is the 1e8 run: FT_RUN when the machine holds it, else the pack in the repository.
       unpack_run ft2escape_unpack "$FT_RUN" "$FT_PACK"
+      if [[ -n "$ESC_RUNS" && -f "$ESC_RUNS" ]]; then  # finished runs, each unless ESC_OUT holds it
+        kept=$(mktemp -d) && tar -xzf "$ESC_RUNS" -C "$kept" && mkdir -p "$ESC_OUT"
+        for d in "$kept"/*/; do [[ -e "$ESC_OUT/$(basename "$d")" ]] || mv "$d" "$ESC_OUT/"; done
+        rm -rf "$kept"
+      fi
       # shellcheck disable=SC2086
       run ft2escape $PY experiments/finetune_vs_scratch.py --source "$FT_RUN" --out "$ESC_OUT" \
         --time-limit-min "$ESC_MIN" -- --task escape --robots "$ESC_ROBOTS" --total-steps "$ESC_BUDGET" \
