@@ -75,8 +75,8 @@
 # it finished; run again to go on), ESC_ROBOTS (ft2escape: the robots, default ROBOTS), ESC_BUDGET
 # (ft2escape: env steps per run, default 4000000), ESC_MIN (ft2escape: minutes for one call, both
 # runs together; default 0 = no limit), ESC_OUT (ft2escape: its folder, default /tmp/ft2escape),
-# ESC_RUNS (ft2escape: a .tgz of runs of the study that finished on an earlier machine, at the default
-# ESC_BUDGET, unpacked into ESC_OUT where it lacks them, so only the rest is trained; default
+# ESC_RUNS (ft2escape: a .tgz of runs of the study that finished on an earlier machine, unpacked into
+# ESC_OUT where it lacks them and where they were trained to ESC_BUDGET, so only the rest is trained; default
 # experiments/ft2escape/runs.tgz, '' for none).
 # Timed pieces take a file lock (MMJAX_BENCH_LOCK) so that concurrent benchmark processes compile
 # together but never time together.
@@ -256,7 +256,16 @@ for section in "${sections[@]}"; do
       unpack_run ft2escape_unpack "$FT_RUN" "$FT_PACK"
       if [[ -n "$ESC_RUNS" && -f "$ESC_RUNS" ]]; then  # finished runs, each unless ESC_OUT holds it
         kept=$(mktemp -d) && tar -xzf "$ESC_RUNS" -C "$kept" && mkdir -p "$ESC_OUT"
-        for d in "$kept"/*/; do [[ -e "$ESC_OUT/$(basename "$d")" ]] || mv "$d" "$ESC_OUT/"; done
+        for d in "$kept"/*/; do
+          [[ -e "$ESC_OUT/$(basename "$d")" ]] && continue
+          # a kept run counts only at the budget it was trained to; another budget trains it anew
+          if $PY -c 'import json, sys; sys.exit(json.load(open(sys.argv[1]))["ppo"]["total_env_steps"] != int(sys.argv[2]))' \
+              "$d/config.json" "$ESC_BUDGET"; then
+            mv "$d" "$ESC_OUT/"
+          else
+            echo "ft2escape: $(basename "$d") in $ESC_RUNS was trained to another budget than ESC_BUDGET=$ESC_BUDGET; not used"
+          fi
+        done
         rm -rf "$kept"
       fi
       # shellcheck disable=SC2086
