@@ -28,7 +28,10 @@ import dataclasses
 import functools
 import json
 import math
+import shutil
 import sys
+import tarfile
+import tempfile
 import time
 from pathlib import Path
 
@@ -99,6 +102,27 @@ def compare(scratch_dir: Path, finetune_dir: Path, out_dir: Path, *, smooth_k: i
     return result
 
 
+def take_kept(kept: Path, runs: dict[str, Path], total_steps: int) -> None:
+    """Moves each run of the archive `kept` (runs of this study that finished on another machine,
+    their records without checkpoints) into its folder of `runs` where that folder does not exist
+    yet. Only a run trained to `total_steps` is taken: without a checkpoint, a run of another
+    budget cannot be gone on with, so it is left out, with a line saying so, and trained anew."""
+    with tempfile.TemporaryDirectory() as tmp:
+        with tarfile.open(kept) as tar:
+            tar.extractall(tmp, filter="data")
+        for name, run in runs.items():
+            stored = Path(tmp) / name
+            if run.exists() or not (stored / "config.json").is_file():
+                continue
+            steps = json.loads((stored / "config.json").read_text())["ppo"]["total_env_steps"]
+            if steps != total_steps:
+                print(f"--- {name}: the run kept in {kept} was trained to {steps} env steps, not {total_steps}; "
+                      "not used", flush=True)
+                continue
+            run.parent.mkdir(parents=True, exist_ok=True)
+            shutil.move(stored, run)
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     ours, train_args = (argv[: argv.index("--")], argv[argv.index("--") + 1:]) if "--" in argv else (argv, [])
@@ -109,6 +133,9 @@ def main(argv=None) -> int:
     p.add_argument("--level", type=float, default=None)
     p.add_argument("--fraction", type=float, default=0.8)
     p.add_argument("--plot-only", action="store_true", help="only redraw from existing runs")
+    p.add_argument("--kept", type=Path, default=None,
+                   help="a .tgz of this study's runs (OUT's run folders, without checkpoints) that finished "
+                        "elsewhere: each one OUT lacks is taken if it was trained to the same --total-steps")
     p.add_argument("--time-limit-min", type=float, default=0.0,
                    help="minutes for both runs together (each stops with a checkpoint; run the script again "
                         "to go on); 0 = none")
@@ -139,6 +166,10 @@ def main(argv=None) -> int:
             "finetune": cfg,
             "scratch": dataclasses.replace(cfg, finetune=FinetuneConfig()),
         }
+        if args.kept is not None:
+            if not args.kept.is_file():
+                p.error(f"--kept {args.kept}: no such file")
+            take_kept(args.kept, runs, cfg.ppo.total_env_steps)
         for name, c in configs.items():
             c = dataclasses.replace(c, train=dataclasses.replace(c.train, out=str(runs[name])))
             state = run_state(runs[name], c.ppo.num_iterations)

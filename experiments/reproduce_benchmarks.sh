@@ -254,22 +254,10 @@ for section in "${sections[@]}"; do
     ft2escape)
       # The source is the 1e8 run: FT_RUN when the machine holds it, else the pack in the repository.
       unpack_run ft2escape_unpack "$FT_RUN" "$FT_PACK"
-      if [[ -n "$ESC_RUNS" && -f "$ESC_RUNS" ]]; then  # finished runs, each unless ESC_OUT holds it
-        kept=$(mktemp -d) && tar -xzf "$ESC_RUNS" -C "$kept" && mkdir -p "$ESC_OUT"
-        for d in "$kept"/*/; do
-          [[ -e "$ESC_OUT/$(basename "$d")" ]] && continue
-          # a kept run counts only at the budget it was trained to; another budget trains it anew
-          if $PY -c 'import json, sys; sys.exit(json.load(open(sys.argv[1]))["ppo"]["total_env_steps"] != int(sys.argv[2]))' \
-              "$d/config.json" "$ESC_BUDGET"; then
-            mv "$d" "$ESC_OUT/"
-          else
-            echo "ft2escape: $(basename "$d") in $ESC_RUNS was trained to another budget than ESC_BUDGET=$ESC_BUDGET; not used"
-          fi
-        done
-        rm -rf "$kept"
-      fi
+      kept=()  # finished runs from an earlier machine, each taken unless ESC_OUT holds it
+      if [[ -n "$ESC_RUNS" && -f "$ESC_RUNS" ]]; then kept=(--kept "$ESC_RUNS"); fi
       # shellcheck disable=SC2086
-      run ft2escape $PY experiments/finetune_vs_scratch.py --source "$FT_RUN" --out "$ESC_OUT" \
+      run ft2escape $PY experiments/finetune_vs_scratch.py --source "$FT_RUN" --out "$ESC_OUT" "${kept[@]}" \
         --time-limit-min "$ESC_MIN" -- --task escape --robots "$ESC_ROBOTS" --total-steps "$ESC_BUDGET" \
         --keep-checkpoints 1 --progress False $TRAIN_FLAGS
       tar -C "$ESC_OUT" --exclude=checkpoints --exclude=tb -czf "$OUT/ft2escape.tgz" . ;;

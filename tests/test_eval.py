@@ -20,6 +20,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tarfile
 from pathlib import Path
 
 import jax
@@ -407,8 +408,8 @@ def test_finetune_vs_scratch_bounds_both_runs_together_and_skips_finished_ones(s
     """experiments/finetune_vs_scratch.py: the trainer's session flags after ``--`` (not part of a
     run's config, so they would be dropped) are refused; ``--time-limit-min`` starts each run with
     the minutes left and none with less than one; a finished run is not trained again unless a
-    larger --total-steps makes it partial again; the comparison waits until both runs have
-    metrics. The training itself is `mmjax.train.run`, recorded here; the fine-tuning tests above
+    larger --total-steps makes it partial again; runs kept in a --kept archive are taken only at
+    their own budget; the comparison waits until both runs have metrics. The training itself is `mmjax.train.run`, recorded here; the fine-tuning tests above
     train for real."""
     script = load_script("finetune_vs_scratch")
     flags = toy_args(tmp_path / "unused")
@@ -443,6 +444,21 @@ def test_finetune_vs_scratch_bounds_both_runs_together_and_skips_finished_ones(s
     assert script.main([*source, "--out", str(done), "--", *longer]) == 0  # a larger budget goes on with both
     assert [(name, resume, minutes) for name, resume, minutes, _ in calls] == [("finetune", True, 0.0),
                                                                                 ("scratch", True, 0.0)]
+    kept = tmp_path / "kept.tgz"  # finished runs as the repository keeps them: records, no checkpoints
+    with tarfile.open(kept, "w:gz") as tar:
+        for name in ("finetune", "scratch"):
+            tar.add(done / name, arcname=f"./{name}",
+                    filter=lambda m: None if "checkpoints" in Path(m.name).parts else m)
+    calls.clear()
+    assert script.main([*source, "--out", str(tmp_path / "taken"), "--kept", str(kept), "--", *flags]) == 0
+    printed = capsys.readouterr().out
+    assert calls == [] and printed.count(" finished\n") == 2, printed
+    assert not (tmp_path / "taken" / "scratch" / "checkpoints").exists()
+    # another budget cannot go on from runs without checkpoints: both are trained anew
+    assert script.main([*source, "--out", str(tmp_path / "other"), "--kept", str(kept), "--", *longer]) == 0
+    printed = capsys.readouterr().out
+    assert printed.count("; not used") == 2 and not (tmp_path / "other" / "finetune").exists(), printed
+    assert [(name, resume) for name, resume, _, _ in calls] == [("finetune", False), ("scratch", False)]
 
 
 # ----------------------------------------------------------------------------- analysis, rendering
